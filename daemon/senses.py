@@ -72,7 +72,7 @@ class Senses:
         self._cfg = cfg
         self._backend = backend
         self.clock: Clock = backend.clock
-        self._warn = warn
+        self._warn_out = warn
         self._on_reading = on_reading
         self._on_button = on_button
         self._on_line = on_line
@@ -84,6 +84,7 @@ class Senses:
         self.attitude: Latest | None = None
         self.range: Latest | None = None
         self._health: dict[str, bool] = {}
+        self._warnings: dict[str, str] = {}  # kind -> the warning said and not yet ended
 
     # --- opening ------------------------------------------------------------------------
     async def open(self, stack: contextlib.AsyncExitStack, say: Callable[[str], None]) -> None:
@@ -177,10 +178,12 @@ class Senses:
     def _health_is(self, kind: str, ok: bool, why: str | None) -> None:
         was = self._health.get(kind)
         self._health[kind] = ok
-        if was is None and ok:
-            return
-        if ok and was is False:
+        if ok and (was is False or kind in self._warnings):
+            # Also the end of a warning from before its first good reading (the device did
+            # not open, the task failed and restarted): it answers now.
             self._warn(kind, "answering again", False)
+        elif was is None and ok:
+            return
         elif not ok and was is not False:
             self._warn(kind, f"not answering: {why or 'no reply'}", True)
 
@@ -200,6 +203,43 @@ class Senses:
     def health(self) -> Mapping[str, bool]:
         """Whether each sense answered last ("attitude", "range", "link"); absent: not yet."""
         return self._health
+
+    def _warn(self, kind: str, message: str, active: bool) -> None:
+        """Say a warning or its end, and keep the active ones for ``status``."""
+        if active:
+            self._warnings[kind] = message
+        else:
+            self._warnings.pop(kind, None)
+        self._warn_out(kind, message, active)
+
+    def status(self) -> dict[str, dict[str, object]]:
+        """Each sense as the status answer shows it: ``state`` (``off``: not configured or
+        not opened; ``waiting``: no word yet; ``ok`` / ``not answering`` for the compass and
+        the range, ``open`` / ``lost`` for the link, ``on`` for the button), the ``warning``
+        said and not yet ended (or None: the same text as the stderr line and the ``fault``
+        record), and for the polled sensors the age of the reading the loop acts on and
+        their counters."""
+        out: dict[str, dict[str, object]] = {}
+        for kind, device, latest in (("attitude", self.compass, self.attitude),
+                                     ("range", self.ranger, self.range)):
+            if device is None:
+                out[kind] = {"state": "off", "warning": self._warnings.get(kind)}
+                continue
+            entry: dict[str, object] = {
+                "state": "waiting" if latest is None else
+                         "ok" if latest.stats.ok else "not answering",
+                "warning": self._warnings.get(kind)}
+            if latest is not None:
+                st = latest.stats
+                entry.update(age_s=None if st.age_ns is None else round(st.age_ns / 1e9, 3),
+                             polls=st.polls, timeouts=st.timeouts, errors=st.errors)
+            out[kind] = entry
+        out["button"] = {"state": "off" if self.button is None else "on",
+                         "warning": self._warnings.get("button")}
+        link = self._health.get("link")
+        out["link"] = {"state": "off" if self.link is None else "waiting" if link is None
+                       else "open" if link else "lost", "warning": self._warnings.get("link")}
+        return out
 
     # --- what a tick sees ---------------------------------------------------------------
     def snapshot(self, now_ns: int) -> SenseInputs:

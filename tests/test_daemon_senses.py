@@ -175,6 +175,9 @@ async def test_a_silent_compass_is_reported_and_the_robot_keeps_standing(
         await until(lambda: "attitude: not answering" in capsys.readouterr().err or
                     d.senses.health.get("attitude") is False)
         assert d.senses.health["attitude"] is False
+        seen = d.senses.status()["attitude"]  # what `trotd status` shows of it
+        assert seen["state"] == "not answering" and isinstance(seen["warning"], str)
+        assert seen["warning"].startswith("not answering: ")
         await asyncio.sleep(0.5)  # standing on, no compass
         assert d.controller.mode is Mode.STANDING and all(torque(d))
         # and the robot still walks, open loop
@@ -183,6 +186,9 @@ async def test_a_silent_compass_is_reported_and_the_robot_keeps_standing(
         assert d.controller.gait.odometry.x_m == pytest.approx(0.03, abs=0.002)
         compass.fault = Fault.NONE
         await until(lambda: d.senses.health.get("attitude") is True)
+        seen = d.senses.status()["attitude"]
+        assert seen["state"] == "ok" and seen["warning"] is None
+        assert isinstance(seen["timeouts"], int) and seen["timeouts"] > 0
 
 
 async def test_heading_hold_brings_a_disturbed_walk_back_to_its_start_heading(
@@ -223,3 +229,63 @@ async def test_the_button_stands_and_a_long_press_is_estop(tmp_path: Path) -> No
         d.backend.world.press_button(2.0)  # long: estop, while still held
         await until(lambda: not any(torque(d)))  # bounded against a hang only
         assert d.controller.mode is Mode.OFF
+
+
+def test_the_status_shows_each_senses_state_and_the_warning_said_until_it_ends() -> None:
+    """The link's events as drivers/link.py gives them, through the daemon's senses: the
+    stale half line's warning is in the status (the same text as stderr's line) until the
+    next whole line; a lost link is "lost" until it opens again; a sense never configured is
+    "off"."""
+    from trotd.drivers.link import LinkEvent
+
+    daemon = Daemon(load_config(None, ['servos.driver="sim"']), quiet=True)
+    daemon.publish = lambda record: None  # type: ignore[method-assign,assignment]
+    try:
+        senses = daemon.senses
+        senses.link = object()  # type: ignore[assignment]  # as Senses.open sets it
+        assert senses.status()["link"] == {"state": "waiting", "warning": None}
+        senses._link_event(LinkEvent("open", "/dev/rfcomm0"))
+        assert senses.status()["link"] == {"state": "open", "warning": None}
+        senses._link_event(LinkEvent("stale", "/dev/rfcomm0", "dropped an unfinished line"))
+        assert senses.status()["link"] == {
+            "state": "open", "warning": "/dev/rfcomm0: dropped an unfinished line"}
+        senses._link_event(LinkEvent("resumed", "/dev/rfcomm0", "a whole line again"))
+        assert senses.status()["link"]["warning"] is None
+        senses._link_event(LinkEvent("lost", "/dev/rfcomm0", "EIO"))
+        assert senses.status()["link"] == {"state": "lost",
+                                           "warning": "/dev/rfcomm0 lost: EIO"}
+        senses._link_event(LinkEvent("open", "/dev/rfcomm0"))
+        assert senses.status()["link"] == {"state": "open", "warning": None}
+        # Nothing opened (the daemon has not started): every sensor "off", none warned.
+        for kind in ("attitude", "range", "button"):
+            assert senses.status()[kind] == {"state": "off", "warning": None}
+    finally:
+        daemon.close()
+
+
+def test_a_compass_that_could_not_open_says_answering_again_once_it_reads() -> None:
+    """A CMPS11 that failed to open at start (retried in the background) and then reads:
+    its warning ends ("ok: attitude: answering again") and the status no longer shows it,
+    though its health was never False (no reading had failed yet)."""
+    from trotd.drivers.cmps11 import AttitudeReading
+    from trotd.drivers.polling import PollStats
+
+    daemon = Daemon(load_config(None, ['servos.driver="sim"']), quiet=True)
+    said: list[tuple[str, str, bool]] = []
+    senses = daemon.senses
+    senses._warn_out = lambda kind, text, active: said.append((kind, text, active))
+    senses.compass = object()  # as Senses.open sets it before trying to open it
+    try:
+        senses._warn("attitude", "CMPS11 on /dev/i2c-1: no ACK (retrying in the background)",
+                     True)
+        assert senses.status()["attitude"] == {
+            "state": "waiting", "warning": "CMPS11 on /dev/i2c-1: no ACK (retrying in the "
+                                           "background)"}
+        good = PollStats(polls=1, good=1, ok=True, age_ns=0)
+        senses._attitude_sink(AttitudeReading(10.0, 0.0, 0.0, 5), good)
+        senses._attitude_sink(AttitudeReading(10.0, 0.0, 0.0, 6), good)
+        assert said[1:] == [("attitude", "answering again", False)]  # once
+        seen = senses.status()["attitude"]
+        assert seen["state"] == "ok" and seen["warning"] is None and seen["age_s"] == 0.0
+    finally:
+        daemon.close()
