@@ -17,6 +17,10 @@ HERE = Path(__file__).resolve().parent
 ORDER = ["bench_gait.py", "bench_tick.py", "bench_bus.py", "bench_daemon.py",
          "bench_telemetry.py", "bench_faults.py", "bench_servo.py", "bench_sim.py",
          "bench_start.py"]
+# Extra runs of a benchmark, after its default one: issue 10's loop period error under a
+# flood of 1000 cmd queries a second, with the rate limit off and on.
+EXTRA = {"bench_daemon.py": [["--seconds", "30", "--telemetry", "on", "--flood", "1000",
+                              "--limit", "both"]]}
 
 
 def main(argv: list[str]) -> int:
@@ -32,12 +36,14 @@ def main(argv: list[str]) -> int:
         path = HERE / name
         if not path.exists():
             continue
-        print(f"\n## {name}\n", flush=True)
-        t0 = time.monotonic()
-        r = subprocess.run([sys.executable, str(path)], cwd=HERE.parent)
-        print(f"({name}: {time.monotonic() - t0:.0f} s, exit {r.returncode})", flush=True)
-        if r.returncode:
-            failed.append(name)
+        for args in [[], *EXTRA.get(name, [])]:
+            title = " ".join([name, *args])
+            print(f"\n## {title}\n", flush=True)
+            t0 = time.monotonic()
+            r = subprocess.run([sys.executable, str(path), *args], cwd=HERE.parent)
+            print(f"({title}: {time.monotonic() - t0:.0f} s, exit {r.returncode})", flush=True)
+            if r.returncode:
+                failed.append(title)
     if failed:
         print(f"failed: {', '.join(failed)}", file=sys.stderr)
         return 1
