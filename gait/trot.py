@@ -36,8 +36,10 @@ Not here: joint angles (gait.kinematics), planning (gait.motions), posture (gait
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 from math import cos, sin
+from typing import Any, NamedTuple, final
 
 from trotd.gait.errors import GaitError
 from trotd.gait.geometry import GaitParams, RobotGeometry
@@ -135,15 +137,7 @@ class HalfCycle:
         return self.twist == _ZERO
 
 
-@dataclass(frozen=True, slots=True)
-class GaitState:
-    """The whole gait state. Build with initial_state; change only through this module.
-
-    motion: the motion being walked (None when idle); half: the current half cycle (None when
-    idle); elapsed_ns: time into it; steps_taken: planned steps used; pose: odometry when
-    idle; stop_requested; yaw_bias_rad_s: the heading-hold bias as clipped.
-    """
-
+class _Fields(NamedTuple):
     config: TrotConfig
     motion: Motion | None
     half: HalfCycle | None
@@ -152,46 +146,65 @@ class GaitState:
     pose: PoseT
     stop_requested: bool
     yaw_bias_rad_s: float
+    # Worked out from the fields above when the state is built (_state).
+    idle: bool
+    at_boundary: bool
+    stopping: bool
+    phase: float
+    half_fraction: float
+    progress: float
 
-    @property
-    def idle(self) -> bool:
-        """Feet at the neutral stance and nothing to do."""
-        return self.half is None
 
-    @property
-    def at_boundary(self) -> bool:
-        """Between half cycles (always true when idle)."""
-        return self.elapsed_ns == 0
+@final
+class GaitState(_Fields):
+    """The whole gait state. Build with initial_state; change only through this module.
 
-    @property
-    def stopping(self) -> bool:
-        return self.stop_requested and self.half is not None
+    motion: the motion being walked (None when idle); half: the current half cycle (None when
+    idle); elapsed_ns: time into it; steps_taken: planned steps used; pose: odometry when
+    idle; stop_requested; yaw_bias_rad_s: the heading-hold bias as clipped.
 
-    @property
-    def phase(self) -> float:
-        """Position in the trot cycle, 0..1 (pair A swings below 1/2); 0 when idle."""
-        half = self.half
-        if half is None:
-            return 0.0
-        return (half.pair * self.config.half_ns + self.elapsed_ns) / (2 * self.config.half_ns)
+    Worked out once when the state is built, from those fields: idle (feet at the neutral
+    stance and nothing to do: no half cycle); at_boundary (between half cycles; always true
+    when idle); stopping (a stop requested and not idle yet); phase (position in the trot
+    cycle, 0..1, pair A swings below 1/2; 0 when idle); half_fraction (fraction of the current
+    half cycle done, 0..1); progress (the current motion's, 0..1: half cycles done / planned;
+    0 when idle or in velocity mode, whose end is not known in advance).
 
-    @property
-    def half_fraction(self) -> float:
-        """Fraction of the current half cycle done, 0..1."""
-        return self.elapsed_ns / self.config.half_ns
+    Immutable: a tuple (a NamedTuple's fields) rather than a frozen dataclass, because the
+    tick builds one every 20 ms and reads its fields many times: a frozen dataclass's
+    ``__init__`` sets each field through ``object.__setattr__`` (issue 10, callgrind: a frozen
+    dataclass of 8 fields costs ~13k instructions to build, this tuple ~2.4k) and each
+    property read is a Python call (~0.7-1.1k instructions against ~0.5k for a field).
+    Built only through ``GaitState(...)`` (the 8 fields above) or ``_state``, which work the
+    others out: ``_make``/``_replace`` go through it too, and equality compares the fields.
+    """
 
-    @property
-    def progress(self) -> float:
-        """Current motion's progress 0..1 (half cycles done / planned); 0 when idle or in
-        velocity mode, whose end is not known in advance."""
-        half = self.half
-        motion = self.motion
-        if half is None or not isinstance(motion, PlannedMotion):
-            return 0.0
-        total = motion.half_cycles
-        if self.stop_requested:  # ends after this half cycle, or after one closing step
-            total = half.index + (1 if half.closing else 2)
-        return min(1.0, (half.index + self.elapsed_ns / self.config.half_ns) / total)
+    __slots__ = ()
+
+    def __new__(
+        cls, config: TrotConfig, motion: Motion | None, half: HalfCycle | None,
+        elapsed_ns: int, steps_taken: int, pose: PoseT, stop_requested: bool,
+        yaw_bias_rad_s: float,
+    ) -> GaitState:
+        return _state(config, motion, half, elapsed_ns, steps_taken, pose, stop_requested,
+                      yaw_bias_rad_s)
+
+    @classmethod
+    def _make(cls, iterable: Iterable[Any]) -> GaitState:  # type: ignore[override]
+        # (mypy types a NamedTuple's _make from its own fields: the 8 fields go in here)
+        return _state(*iterable)
+
+    def _replace(self, **changes: Any) -> GaitState:
+        fields = [changes.pop(name, value) for name, value in zip(_STATE_FIELDS, self,
+                                                                  strict=False)]
+        return _state(*fields, **changes)  # a name left over (not one of the 8): TypeError
+
+    def __getnewargs__(self) -> tuple[Any, ...]:  # copy and pickle: the 8 fields
+        return tuple(self[:8])
+
+    def __repr__(self) -> str:
+        fields = ", ".join(f"{n}={v!r}" for n, v in zip(_STATE_FIELDS, self, strict=False))
+        return f"GaitState({fields})"
 
     @property
     def motion_name(self) -> str:
@@ -208,7 +221,7 @@ class GaitState:
         half = self.half
         if half is None:
             return Pose2.of(self.pose)
-        tau = self.elapsed_ns / self.config.half_ns
+        tau = self.half_fraction
         bx, by, bw = half.odom
         return Pose2.of(compose(half.start_pose, se2_exp((tau * bx, tau * by, tau * bw))))
 
@@ -218,7 +231,34 @@ class GaitState:
         half = self.half
         if half is None:
             return self.config.neutral
-        return _feet(self.config, half, self.elapsed_ns / self.config.half_ns)
+        return _feet(self.config, half, self.half_fraction)
+
+
+_STATE_FIELDS = _Fields._fields[:8]
+_new_tuple = tuple.__new__
+
+
+def _state(
+    cfg: TrotConfig, motion: Motion | None, half: HalfCycle | None, elapsed_ns: int,
+    steps_taken: int, pose: PoseT, stop_requested: bool, yaw_bias_rad_s: float,
+) -> GaitState:
+    """A GaitState with its worked-out fields (the expressions the properties had)."""
+    half_ns = cfg.half_ns
+    fraction = elapsed_ns / half_ns
+    if half is None:
+        return _new_tuple(GaitState, (cfg, motion, None, elapsed_ns, steps_taken, pose,
+                                      stop_requested, yaw_bias_rad_s, True, elapsed_ns == 0,
+                                      False, 0.0, fraction, 0.0))
+    progress = 0.0
+    if isinstance(motion, PlannedMotion):
+        total = motion.half_cycles
+        if stop_requested:  # ends after this half cycle, or after one closing step
+            total = half.index + (1 if half.closing else 2)
+        progress = min(1.0, (half.index + fraction) / total)
+    return _new_tuple(GaitState, (cfg, motion, half, elapsed_ns, steps_taken, pose,
+                                  stop_requested, yaw_bias_rad_s, False, elapsed_ns == 0,
+                                  stop_requested, (half.pair * half_ns + elapsed_ns) /
+                                  (2 * half_ns), fraction, progress))
 
 
 def initial_state(robot: RobotGeometry, params: GaitParams) -> GaitState:
@@ -348,10 +388,10 @@ def _advance(state: GaitState, elapsed: int, half: HalfCycle) -> GaitState:
         elapsed -= half_ns
         b, taken = _next_twist(state, half.twist)
         if b is None:
-            return GaitState(cfg, None, None, 0, 0, half.end_pose, False, state.yaw_bias_rad_s)
+            return _state(cfg, None, None, 0, 0, half.end_pose, False, state.yaw_bias_rad_s)
         half = _plan_half(cfg, 1 - half.pair, half.twist, b, half.index + 1, half.end_pose,
                           _model(state.motion))
-        state = GaitState(
+        state = _state(
             cfg,
             state.motion,
             half,
@@ -380,7 +420,7 @@ def step(state: GaitState, dt_s: float) -> tuple[GaitState, FootTargets, SwingFl
             return state, cfg.neutral, NO_SWING
         elapsed = state.elapsed_ns
     else:
-        state = GaitState(
+        state = _state(
             cfg,
             state.motion,
             half,
@@ -396,7 +436,7 @@ def step(state: GaitState, dt_s: float) -> tuple[GaitState, FootTargets, SwingFl
 def _begin(state: GaitState, motion: Motion, b: Twist, lead_pair: int) -> GaitState:
     cfg = state.config
     half = _plan_half(cfg, lead_pair, _ZERO, b, 0, state.pose, motion.model)
-    return GaitState(cfg, motion, half, 0, 1, state.pose, False, state.yaw_bias_rad_s)
+    return _state(cfg, motion, half, 0, 1, state.pose, False, state.yaw_bias_rad_s)
 
 
 def start(state: GaitState, motion: Motion, lead_pair: int = 0) -> GaitState:
@@ -436,7 +476,7 @@ def set_velocity(
         raise GaitError(f"gait busy with {state.motion_name}: request_stop and wait for idle")
     if state.stop_requested:
         raise GaitError("gait stopping: wait for idle before a new velocity")
-    return GaitState(
+    return _state(
         state.config,
         motion,
         state.half,
@@ -458,10 +498,10 @@ def request_stop(state: GaitState) -> GaitState:
     cfg = state.config
     if state.elapsed_ns == 0 and not half.closing:
         if half.prev == _ZERO:  # nothing moved yet: the feet are at neutral
-            return GaitState(cfg, None, None, 0, 0, half.start_pose, False, state.yaw_bias_rad_s)
+            return _state(cfg, None, None, 0, 0, half.start_pose, False, state.yaw_bias_rad_s)
         half = _plan_half(cfg, half.pair, half.prev, _ZERO, half.index, half.start_pose,
                           _model(state.motion))
-    return GaitState(
+    return _state(
         cfg,
         state.motion,
         half,
@@ -503,14 +543,14 @@ def replan(state: GaitState, rest_m: float, model: StrideModel | None = None) ->
         new = plan_remaining(rest - 0.5 * wa, params, m)
         steps = motion.steps[:base] + new
         if not new and half.prev == _ZERO:  # nothing moved yet, nothing to walk
-            return GaitState(cfg, None, None, 0, 0, half.start_pose, False,
+            return _state(cfg, None, None, 0, 0, half.start_pose, False,
                              state.yaw_bias_rad_s)
         planned = PlannedMotion(motion.name, steps, motion.displacement, motion.model,
                                 motion.note)
         b = _biased(state, new[0]) if new else _ZERO
         half = _plan_half(cfg, half.pair, half.prev, b, half.index, half.start_pose,
                           motion.model)
-        return GaitState(cfg, planned, half, 0, base + (1 if new else 0), state.pose, False,
+        return _state(cfg, planned, half, 0, base + (1 if new else 0), state.pose, False,
                          state.yaw_bias_rad_s)
     if half.closing:
         return state
@@ -521,7 +561,7 @@ def replan(state: GaitState, rest_m: float, model: StrideModel | None = None) ->
     new = plan_remaining(future, params, m)
     planned = PlannedMotion(motion.name, motion.steps[:taken] + new, motion.displacement,
                             motion.model, motion.note)
-    return GaitState(cfg, planned, half, state.elapsed_ns, taken, state.pose, False,
+    return _state(cfg, planned, half, state.elapsed_ns, taken, state.pose, False,
                      state.yaw_bias_rad_s)
 
 
@@ -538,7 +578,7 @@ def set_yaw_bias(state: GaitState, rate_rad_s: float) -> GaitState:
         raise GaitError(f"yaw bias must be finite, got {rate_rad_s!r}")
     lim = state.config.max_bias_rad_s
     rate = min(lim, max(-lim, float(rate_rad_s))) + 0.0
-    return GaitState(
+    return _state(
         state.config,
         state.motion,
         state.half,
@@ -555,4 +595,4 @@ def reset_odometry(state: GaitState, pose: Pose2 | None = None) -> GaitState:
     if state.half is not None:
         raise GaitError("odometry can only be reset while idle")
     p = IDENTITY if pose is None else pose.as_tuple()
-    return GaitState(state.config, None, None, 0, 0, p, state.stop_requested, state.yaw_bias_rad_s)
+    return _state(state.config, None, None, 0, 0, p, state.stop_requested, state.yaw_bias_rad_s)
