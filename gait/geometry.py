@@ -121,6 +121,14 @@ class LegGeometry:
     _d2_max: float = field(init=False, repr=False, compare=False)
     _lf2_plus_lt2: float = field(init=False, repr=False, compare=False)
     _inv_2_lf_lt: float = field(init=False, repr=False, compare=False)
+    # Each joint's limits widened by LIMIT_TOLERANCE_RAD (what kinematics checks against).
+    _coxa_lo: float = field(init=False, repr=False, compare=False)
+    _coxa_hi: float = field(init=False, repr=False, compare=False)
+    _femur_lo: float = field(init=False, repr=False, compare=False)
+    _femur_hi: float = field(init=False, repr=False, compare=False)
+    _tibia_lo: float = field(init=False, repr=False, compare=False)
+    _tibia_hi: float = field(init=False, repr=False, compare=False)
+    _limits_tol: tuple[tuple[float, float], ...] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.name not in LEG_NAMES:
@@ -142,6 +150,12 @@ class LegGeometry:
         s(self, "_d2_max", d_hi * d_hi)
         s(self, "_lf2_plus_lt2", lf * lf + lt * lt)
         s(self, "_inv_2_lf_lt", 1.0 / (2.0 * lf * lt))
+        tol = LIMIT_TOLERANCE_RAD
+        widened = tuple((lim.min_rad - tol, lim.max_rad + tol) for lim in self.limits)
+        s(self, "_limits_tol", widened)
+        for joint, (lo, hi) in zip(("coxa", "femur", "tibia"), widened, strict=True):
+            s(self, f"_{joint}_lo", lo)
+            s(self, f"_{joint}_hi", hi)
 
     @property
     def limits(self) -> tuple[JointLimits, JointLimits, JointLimits]:

@@ -27,7 +27,7 @@ import math
 from math import acos, atan2, cos, degrees, hypot, sin, sqrt
 
 from trotd.gait.errors import Unreachable
-from trotd.gait.geometry import LIMIT_TOLERANCE_RAD, NEAR_AXIS_M, LegGeometry, RobotGeometry
+from trotd.gait.geometry import NEAR_AXIS_M, LegGeometry, RobotGeometry
 
 __all__ = [
     "FootTargets",
@@ -51,8 +51,6 @@ LegAngles = tuple[float, float, float]
 JointAngles = tuple[LegAngles, LegAngles, LegAngles, LegAngles]
 """LEG_NAMES order."""
 
-_TOL = LIMIT_TOLERANCE_RAD
-
 
 def body_to_leg(p_body_m: Vec3, leg: LegGeometry) -> Vec3:
     """A body-frame point in ``leg``'s frame."""
@@ -71,14 +69,29 @@ def leg_to_body(p_leg_m: Vec3, leg: LegGeometry) -> Vec3:
     return (leg.mount_x_m + c * x - s * y, leg.mount_y_m + s * x + c * y, z)
 
 
-def _solve(x: float, y: float, z: float, leg: LegGeometry) -> LegAngles:
-    """The leg-frame solution; raises Unreachable (leg frame) with the reason."""
+def _solve(p: Vec3, leg: LegGeometry, body: bool) -> LegAngles:
+    """The solution for the foot at ``p``: in the body frame if ``body`` (moved into the leg
+    frame first), else in the leg frame. Raises Unreachable naming ``p`` in its own frame,
+    with the reason worked out in the leg frame.
+
+    The one implementation behind inverse_leg and inverse (issue 10: one Python call a leg,
+    the limits widened by the tolerance once in LegGeometry rather than every tick)."""
+    if body:
+        dx = p[0] - leg.mount_x_m
+        dy = p[1] - leg.mount_y_m
+        c = leg._cos_yaw
+        s = leg._sin_yaw
+        x = c * dx + s * dy
+        y = c * dy - s * dx
+        z = p[2]
+    else:
+        x, y, z = p
     rxy = hypot(x, y)
     r = rxy - leg.coxa_length_m
     d2 = r * r + z * z
     # NaN fails every comparison and inf fails the upper bound: both land in _refuse.
     if not (leg._d2_min <= d2 <= leg._d2_max) or rxy < NEAR_AXIS_M or r < 0.0:
-        raise _refuse(x, y, z, leg)
+        raise _in_frame(_refuse(x, y, z, leg), p, body)
     cos_t = (d2 - leg._lf2_plus_lt2) * leg._inv_2_lf_lt
     if cos_t > 1.0:
         cos_t = 1.0
@@ -88,18 +101,22 @@ def _solve(x: float, y: float, z: float, leg: LegGeometry) -> LegAngles:
     lt = leg.tibia_length_m
     femur = atan2(z, r) + atan2(lt * sqrt(1.0 - cos_t * cos_t), leg.femur_length_m + lt * cos_t)
     coxa = atan2(y, x)
-    cl = leg.coxa_limits
-    fl = leg.femur_limits
-    tl = leg.tibia_limits
     if not (
-        cl.min_rad - _TOL <= coxa <= cl.max_rad + _TOL
-        and fl.min_rad - _TOL <= femur <= fl.max_rad + _TOL
-        and tl.min_rad - _TOL <= tibia <= tl.max_rad + _TOL
+        leg._coxa_lo <= coxa <= leg._coxa_hi
+        and leg._femur_lo <= femur <= leg._femur_hi
+        and leg._tibia_lo <= tibia <= leg._tibia_hi
     ):
-        raise _limit_error(x, y, z, leg, (coxa, femur, tibia))
+        raise _in_frame(_limit_error(x, y, z, leg, (coxa, femur, tibia)), p, body)
     if leg.mirror:
         return (-coxa, -femur, -tibia)
     return (coxa, femur, tibia)
+
+
+def _in_frame(e: Unreachable, p: Vec3, body: bool) -> Unreachable:
+    """The leg-frame error ``e`` about the target as the caller gave it (``p``)."""
+    if body:
+        return Unreachable(e.leg, p, e.reason, frame="body")
+    return e
 
 
 def _refuse(x: float, y: float, z: float, leg: LegGeometry) -> Unreachable:
@@ -134,8 +151,10 @@ def _refuse(x: float, y: float, z: float, leg: LegGeometry) -> Unreachable:
 def _limit_error(
     x: float, y: float, z: float, leg: LegGeometry, angles: tuple[float, float, float]
 ) -> Unreachable:
-    for joint, angle, lim in zip(("coxa", "femur", "tibia"), angles, leg.limits, strict=True):
-        if not (lim.min_rad - _TOL <= angle <= lim.max_rad + _TOL):
+    for joint, angle, (lo, hi), lim in zip(
+        ("coxa", "femur", "tibia"), angles, leg._limits_tol, leg.limits, strict=True
+    ):
+        if not (lo <= angle <= hi):
             return Unreachable(
                 leg.name,
                 (x, y, z),
@@ -147,7 +166,7 @@ def _limit_error(
 
 def inverse_leg(foot_leg_m: Vec3, leg: LegGeometry) -> LegAngles:
     """(coxa, femur, tibia) radians for a foot target in the leg frame; raises Unreachable."""
-    return _solve(foot_leg_m[0], foot_leg_m[1], foot_leg_m[2], leg)
+    return _solve(foot_leg_m, leg, False)
 
 
 def forward_leg(angles_rad: LegAngles, leg: LegGeometry) -> Vec3:
@@ -162,25 +181,14 @@ def forward_leg(angles_rad: LegAngles, leg: LegGeometry) -> Vec3:
     return (r * cos(coxa), r * sin(coxa), lf * sin(femur) + lt * sin(shin))
 
 
-def _solve_body(p: Vec3, leg: LegGeometry) -> LegAngles:
-    dx = p[0] - leg.mount_x_m
-    dy = p[1] - leg.mount_y_m
-    c = leg._cos_yaw
-    s = leg._sin_yaw
-    try:
-        return _solve(c * dx + s * dy, c * dy - s * dx, p[2], leg)
-    except Unreachable as e:
-        raise Unreachable(leg.name, p, e.reason, frame="body") from None
-
-
 def inverse(feet_body_m: FootTargets, robot: RobotGeometry) -> JointAngles:
     """Joint angles for four body-frame foot targets; raises Unreachable (body-frame target)."""
     l0, l1, l2, l3 = robot.legs
     return (
-        _solve_body(feet_body_m[0], l0),
-        _solve_body(feet_body_m[1], l1),
-        _solve_body(feet_body_m[2], l2),
-        _solve_body(feet_body_m[3], l3),
+        _solve(feet_body_m[0], l0, True),
+        _solve(feet_body_m[1], l1, True),
+        _solve(feet_body_m[2], l2, True),
+        _solve(feet_body_m[3], l3, True),
     )
 
 
