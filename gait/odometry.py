@@ -13,8 +13,8 @@ dead reckoning of its own commands).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from math import cos, sin
+from typing import NamedTuple
 
 __all__ = [
     "IDENTITY",
@@ -92,9 +92,15 @@ def apply(pose: PoseT, x: float, y: float) -> tuple[float, float]:
     return (px + c * x - s * y, py + s * x + c * y)
 
 
-@dataclass(frozen=True, slots=True)
-class Pose2:
-    """A planar pose: the body in the odometry frame (the frame it started in)."""
+class Pose2(NamedTuple):
+    """A planar pose: the body in the odometry frame (the frame it started in).
+
+    Immutable: a NamedTuple (x_m, y_m, yaw_rad) rather than a frozen dataclass, because the
+    tick builds one (the gait's odometry) every 20 ms: a frozen dataclass's ``__init__`` sets
+    each field through ``object.__setattr__`` (issue 10, callgrind: ~5.9k instructions to
+    build one, against ~1.5k). Being a tuple, it unpacks like a PoseT (and compares equal
+    to a plain tuple of the same numbers).
+    """
 
     x_m: float = 0.0
     y_m: float = 0.0
@@ -103,10 +109,10 @@ class Pose2:
     @staticmethod
     def of(pose: PoseT) -> Pose2:
         """From a plain tuple, yaw wrapped to [-pi, pi]."""
-        return Pose2(pose[0], pose[1], wrap_angle(pose[2]))
+        return _new_tuple(Pose2, (pose[0], pose[1], wrap_angle(pose[2])))
 
     def as_tuple(self) -> PoseT:
-        return (self.x_m, self.y_m, self.yaw_rad)
+        return (self[0], self[1], self[2])
 
     def compose(self, other: Pose2) -> Pose2:
         return Pose2.of(compose(self.as_tuple(), other.as_tuple()))
@@ -117,3 +123,6 @@ class Pose2:
     def between(self, other: Pose2) -> Pose2:
         """``other`` seen from this pose: self.compose(self.between(other)) == other."""
         return Pose2.of(compose(invert(self.as_tuple()), other.as_tuple()))
+
+
+_new_tuple = tuple.__new__

@@ -242,7 +242,7 @@ def _ref_inverse(feet: kinematics.FootTargets, robot: RobotGeometry) -> kinemati
     return tuple(out)  # type: ignore[return-value]
 
 
-def _outcome(f: object, *args: object) -> object:
+def _outcome(f: object, *args: object) -> tuple[object, ...]:
     try:
         return ("ok", f(*args))  # type: ignore[operator]
     except Unreachable as e:
@@ -291,3 +291,46 @@ def test_the_reference_is_met_in_both_outcomes() -> None:
     assert _outcome(kinematics.inverse, bad, ROBOT)[0] == "err"
     with pytest.raises(GaitError):
         kinematics.inverse(bad, ROBOT)
+
+
+# --- GaitState and Pose2 as tuples: still immutable, the worked-out fields never stale ----
+def _walking() -> trot.GaitState:
+    s = trot.start(trot.initial_state(ROBOT, GaitParams()), plan_walk("forward", 0.2,
+                                                                      GaitParams()))
+    for _ in range(7):
+        s, _, _ = trot.step(s, 0.02)
+    return s
+
+
+def test_gait_state_is_immutable_and_rebuilt_whole() -> None:
+    import copy
+    import pickle
+
+    s = _walking()
+    for name in ("elapsed_ns", "phase", "half", "progress"):
+        with pytest.raises(AttributeError):
+            setattr(s, name, 0)
+    # Every way to build one works the derived fields out again from the 8 given.
+    again = trot.GaitState(*s[:8])
+    assert again == s and type(again) is trot.GaitState
+    assert copy.copy(s) == s and copy.deepcopy(s) == s
+    assert pickle.loads(pickle.dumps(s)) == s
+    later = s._replace(elapsed_ns=0)
+    assert later.at_boundary and later.half_fraction == 0.0 and not s.at_boundary
+    assert later.phase == (s.half.pair * s.config.half_ns) / (2 * s.config.half_ns)  # type: ignore[union-attr]
+    assert trot.GaitState._make(s[:8]) == s
+    with pytest.raises(TypeError):
+        s._replace(phase=0.5)  # a worked-out field is not set from outside
+    assert repr(s).startswith("GaitState(config=") and "phase" not in repr(s)
+
+
+def test_pose2_is_an_immutable_pose_tuple() -> None:
+    from trotd.gait.odometry import Pose2
+
+    p = Pose2.of((0.1, -0.2, 3 * math.pi))
+    with pytest.raises(AttributeError):
+        p.x_m = 1.0  # type: ignore[misc]
+    x, y, yaw = p
+    assert (x, y) == (0.1, -0.2) and yaw == math.remainder(3 * math.pi, math.tau)
+    assert p.as_tuple() == (x, y, yaw) and type(p.as_tuple()) is tuple
+    assert Pose2() == Pose2(0.0, 0.0, 0.0)
