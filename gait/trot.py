@@ -254,7 +254,9 @@ def _state(
         total = motion.half_cycles
         if stop_requested:  # ends after this half cycle, or after one closing step
             total = half.index + (1 if half.closing else 2)
-        progress = min(1.0, (half.index + fraction) / total)
+        progress = (half.index + fraction) / total
+        if not progress < 1.0:  # min(1.0, progress) without the call (NaN: 1.0, as min gives)
+            progress = 1.0
     return _new_tuple(GaitState, (cfg, motion, half, elapsed_ns, steps_taken, pose,
                                   stop_requested, yaw_bias_rad_s, False, elapsed_ns == 0,
                                   stop_requested, (half.pair * half_ns + elapsed_ns) /
@@ -418,7 +420,6 @@ def step(state: GaitState, dt_s: float) -> tuple[GaitState, FootTargets, SwingFl
         half = state.half
         if half is None:
             return state, cfg.neutral, NO_SWING
-        elapsed = state.elapsed_ns
     else:
         state = _state(
             cfg,
@@ -430,7 +431,7 @@ def step(state: GaitState, dt_s: float) -> tuple[GaitState, FootTargets, SwingFl
             state.stop_requested,
             state.yaw_bias_rad_s,
         )
-    return state, _feet(cfg, half, elapsed / cfg.half_ns), SWING_FLAGS[half.pair]
+    return state, _feet(cfg, half, state.half_fraction), SWING_FLAGS[half.pair]
 
 
 def _begin(state: GaitState, motion: Motion, b: Twist, lead_pair: int) -> GaitState:
