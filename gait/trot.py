@@ -235,6 +235,9 @@ class GaitState(_Fields):
 
 
 _STATE_FIELDS = _Fields._fields[:8]
+# What round() calls for a float (dt_s * 1e9 is one), without round()'s look-up of
+# __round__ on the type and the bound method it builds each call: the same int.
+_round = float.__round__
 _new_tuple = tuple.__new__
 
 
@@ -414,7 +417,7 @@ def step(state: GaitState, dt_s: float) -> tuple[GaitState, FootTargets, SwingFl
     if not 0.0 <= dt_s < 3600.0:
         raise GaitError(f"dt_s must be a finite time >= 0, got {dt_s!r}")
     cfg = state.config
-    elapsed = state.elapsed_ns + round(dt_s * 1e9)
+    elapsed = state.elapsed_ns + _round(dt_s * 1e9)
     if elapsed >= cfg.half_ns:
         state = _advance(state, elapsed, half)
         half = state.half
