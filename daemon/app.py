@@ -13,8 +13,9 @@ One tick, from the timer to the bus and to the records:
    owns the port: one SYNC_WRITE, then READs spread over ticks (drivers/dynamixel/).
 4. ``records.tick_snapshot`` (daemon/records.py) copies what the tick's records read of the
    output, the loop's stats and the bus state; ``telemetry`` (telemetry/hub.py: Zenoh and
-   MCAP, off the loop's thread) gets it with ``offer_later`` and its writer thread turns it
-   into the typed records (``records.snapshot_records``, what ``tick_records`` gives).
+   MCAP, off the loop's thread) gets it with ``hand_over`` and its writer thread, woken by
+   the bus task once the tick's SYNC_WRITE is out, turns it into the typed records
+   (``records.snapshot_records``, what ``tick_records`` gives).
 
 Around it: the backend (daemon/backends.py: serial, loopback or sim, chosen by
 ``servos.driver``) says where the servos are and what the sensors read; commands from every
@@ -205,6 +206,8 @@ class Daemon:
             raise StartupError(f"telemetry: {e}") from None
         self.telemetry = telemetry
         stack.push_async_callback(aclose_quietly, telemetry.aclose)
+        if self.worker is not None:  # the tick's records go once its goals are out (_tick)
+            self.worker.after_goals = telemetry.wake
         if telemetry.log_path is not None:
             self._print(f"log: {telemetry.log_path}")
         if tcfg.zenoh.enabled:
@@ -245,8 +248,10 @@ class Daemon:
     def _tick(self, now_ns: int, stats: LoopStats) -> None:
         # Lean on purpose (issue 10): a tick runs once every 20 ms on cold caches, so every call
         # and object costs several times what a warm benchmark says (bench/bench_tick.py). The
-        # goals go to the bus first; the records' snapshot is offered last, because that offer
-        # wakes the telemetry writer, whose thread then wants the GIL to build the records.
+        # goals go to the bus first; the records' snapshot is handed over last and the tick
+        # does not wake the telemetry writer: the bus task does, once the tick's SYNC_WRITE is
+        # out (BusWorker.after_goals), so the writer's thread, which then wants the GIL to
+        # build the records, never stands between the deadline and the goals on the wire.
         ctl, worker = self.controller, self.worker
         assert worker is not None
         state = worker.state
@@ -285,11 +290,13 @@ class Daemon:
             # The tick's records are built on the telemetry writer's thread, from a snapshot
             # of what they read (issue 10: building them here cost ~50 us of a cold tick).
             due = stats.ticks % self._servos_every == 0
-            telemetry.offer_later(records.snapshot_records, records.tick_snapshot(
+            telemetry.hand_over(records.snapshot_records, records.tick_snapshot(
                 now_ns + self._epoch_offset_ns, out, stats, state, self.servo_map,
                 period_ns=self._period_ns, dropped=telemetry.dropped, servos_due=due,
                 table=self._present_angles, present=present),
                 records.tick_records_count(out, due))
+            if state.lost is not None:  # no bus turn comes to wake the writer: now
+                telemetry.wake()
 
     # --- tasks --------------------------------------------------------------------------
     def _status_text(self) -> str:

@@ -182,6 +182,11 @@ class BusWorker:
         self._health_seen = (0, 0)  # the counters at the turn before
         self._health_peak = 0.0
         self.state = BusState(health={i: ServoHealth() for i in self.ids})
+        # Called once a turn, right after its goals section (the SYNC_WRITE written, or
+        # nothing to write), whatever it raised: the daemon wakes the telemetry writer here,
+        # off the deadline-to-wire path (issue 10), and bench/bench_tick.py times the goals'
+        # latency. None: nothing is called (no cost).
+        self.after_goals: Callable[[], None] | None = None
 
     def _name(self, sid: int) -> str:
         joint = self._names.get(sid)
@@ -265,6 +270,9 @@ class BusWorker:
         except DriverError as e:
             st.errors += 1
             self._on_fault("bus", f"bus write failed: {e}", None)
+        finally:
+            if self.after_goals is not None:
+                self.after_goals()
         if await self._reads():
             try:
                 bus.flush()  # a held SYNC_WRITE that no READ took (hold_unanswered)

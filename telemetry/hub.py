@@ -3,13 +3,15 @@
 ``Telemetry.offer(record)`` is called from the control tick and never blocks: it appends to a
 bounded buffer (full: the record is dropped and counted) and, once per burst, wakes the
 writer thread with a ``SimpleQueue.put`` (never blocks, safe from any thread);
-``offer_later(make, arg, count)`` queues records the writer builds itself (the tick's). The writer
+``offer_later(make, arg, count)`` queues records the writer builds itself; the tick's go with
+``hand_over`` (the same, without the wake-up) and ``wake()`` once its goals are out. The writer
 drains the buffer and, record by record, encodes it and puts it on its Zenoh publisher (one
 per topic on ``trotd/<robot>/<topic>``, express: sent at once, not batched); then it records
 the batch to MCAP and flushes the log when due, at least every ``flush_s`` (its wait for the
 next wake-up times out when nothing is offered). One hand-off between the tick and the wire:
-the writer's wake-up overlaps the rest of the tick, and the log's work comes after the
-sends. Encoding, compression, file writes and network sends never run on the event loop.
+the writer wakes after the tick's goals went out (the bus task's turn), and the log's work
+comes after the sends. Encoding, compression, file writes and network sends never run on the
+event loop.
 
 A slow network never holds up the log: the publishers use ``CongestionControl.DROP``, so a
 put waits at most Zenoh's ``wait_before_drop`` (1 ms by default) for room in a congested
@@ -228,6 +230,7 @@ class Telemetry:
         # SimpleQueue's put never blocks and is safe from any thread (and from a tick).
         self._signal: queue.SimpleQueue[bool] = queue.SimpleQueue()
         self._signalled = False  # a wake-up is on its way: offer() need not send another
+        self._held = False  # records handed over (hand_over) whose wake-up is still due
         self._writer: threading.Thread | None = None
         self._stopped: asyncio.Event | None = None
         self._executor: ThreadPoolExecutor | None = None
@@ -387,6 +390,20 @@ class Telemetry:
         ``make`` must be pure and ``arg`` not changed afterwards. Never blocks; counted as
         ``count`` records against the buffer, and what does not fit is dropped and counted
         (the first ones are kept), as ``offer`` of each would."""
+        self.hand_over(make, arg, count)
+        self.wake()
+
+    def hand_over(self, make: Callable[[Any], Sequence[object]], arg: object,
+                  count: int) -> None:
+        """``offer_later`` without the writer's wake-up (no syscall): the control tick's
+        hand-over, on the loop's thread only. Whoever comes after the tick calls ``wake()``:
+        the bus task once the tick's SYNC_WRITE is out (daemon/app.py), so the woken writer
+        never competes for the GIL before the goals are on the wire (issue 10). A hand-over
+        never waits longer than the next one, which wakes the writer for it if nobody did
+        (a bus task busy or gone); records offered meanwhile wake it as always (``offer``),
+        and ``aclose()`` writes whatever is left."""
+        if self._held:  # the hand-over before was never woken: its records go now
+            self.wake()
         pending = self._pending
         keep = min(count, self._limit - len(pending))
         if keep < count:
@@ -397,9 +414,16 @@ class Telemetry:
         pending.append(_Later(make, arg, keep))
         if keep > 1:
             pending.extend(_PADS[:keep - 1])
-        if not self._signalled:
-            self._signalled = True
-            self._signal.put(_WAKE)
+        self._held = True
+
+    def wake(self) -> None:
+        """Wake the writer for the records handed over (``hand_over``), if any wait: on the
+        loop's thread. Cheap when none do; never blocks."""
+        if self._held:
+            self._held = False
+            if not self._signalled:  # else the writer is already due to drain the buffer
+                self._signalled = True
+                self._signal.put(_WAKE)
 
     def log_handler(self, level: int = logging.INFO) -> logging.Handler:
         """A logging.Handler that offers every log line as a LogRecord on the ``log`` topic."""
