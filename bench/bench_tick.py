@@ -5,10 +5,14 @@ The daemon walks on the loopback driver on the real clock, with telemetry on (Ze
 (``time.perf_counter_ns`` for the wall, ``time.thread_time_ns`` for the CPU of the loop's
 thread). The wall time is what the ``loop`` record's ``compute_us`` shows; the wake-up is
 the time from the deadline to the tick's start (``LoopStats.last_late_ns``: the timerfd, the
-event loop, the control task resuming). ``--profile`` adds a cProfile of the timed ticks (its
-overhead inflates the times it prints). ``--breakdown`` times the tick's parts instead: a
-copy of ``Daemon._tick`` with a ``perf_counter_ns`` between its sections (``_sections``
-below; keep it in step with daemon/app.py).
+event loop, the control task resuming); the goals' latency is the time from the deadline to
+the moment the bus task has written the tick's SYNC_WRITE (``BusWorker.after_goals``, the
+bus task's own hook, on the loop clock): what the servos see. ``--profile`` adds a cProfile
+of the timed ticks (its overhead inflates the times it prints). ``--breakdown`` times the
+tick's parts too: timing proxies on the calls the real ``_tick`` makes (``PARTS``,
+``Breakdown`` below), so the tick that runs is the daemon's own code; "the rest" is the
+tick's wall time less its parts (tests/test_tick_path_breakdown.py keeps PARTS and REST
+the calls ``_tick`` makes). The proxies cost a little each, counted in their parts.
 
 A tick runs once every 20 ms, on caches other work has cooled in between: it costs several
 times what the same code costs in a tight loop (``--hot`` shows that figure: the tick's
@@ -40,72 +44,91 @@ def _q(values: list[int], f: float) -> float:
     return v[min(len(v) - 1, int(f * len(v)))] / 1e3 if v else float("nan")
 
 
-SECTIONS = ("tracking check", "senses snapshot", "controller.tick", "bus post",
-            "events, flags", "records' snapshot", "telemetry offer")
+#: The breakdown's parts: what ``Daemon._tick`` calls, each timed by a proxy put on the object
+#: the tick calls it on (``Breakdown``), so the tick that runs is the daemon's own code.
+#: (name, where the tick finds it: an attribute of the daemon or "records", the method).
+PARTS = (("tracking check", "controller", "tracking_fault"),
+         ("senses snapshot", "senses", "snapshot"),
+         ("controller.tick", "controller", "tick"),
+         ("bus post", "worker", "post"),
+         ("records' snapshot", "records", "tick_snapshot"),
+         ("telemetry hand-over", "telemetry", "hand_over"))
+#: What else ``_tick`` calls while walking, left in "the rest" (events, flags: cheap), by
+#: qualified name; tests/test_tick_path_breakdown.py checks that the tick calls nothing else,
+#: so a call added to the tick must be named here or made a part.
+REST = frozenset({"Event.set", "Event.clear", "tick_records_count", "Controller.settled",
+                  "RateLimiter.pending", "Telemetry.dropped"})
+SECTIONS = (*(name for name, _, _ in PARTS), "the rest (events, flags)")
 
 
-def _sections(daemon: Any, rows: list[tuple[int, ...]]) -> Callable[[int, Any], None]:
-    """``Daemon._tick`` with a timestamp between its parts, appended to ``rows`` while
-    walking (the same calls in the same order as daemon/app.py's)."""
-    from trotd.daemon import records
-    from trotd.daemon.safety import Mode
+class Breakdown:
+    """Timing proxies on the calls ``Daemon._tick`` makes (PARTS): ``install`` puts them on
+    the daemon's objects (instance attributes shadowing the methods; the records module's
+    function for the tick's snapshot), ``uninstall`` takes them off. ``begin()`` before a
+    tick, ``parts()`` after it: each part's time in ns (calls added up), in PARTS' order.
+    Each proxy costs two ``perf_counter_ns`` and a call, counted in its part."""
 
-    pc = time.perf_counter_ns
+    def __init__(self, daemon: Any) -> None:
+        self.daemon = daemon
+        self.acc = [0] * (len(PARTS) + 1)  # the last: probe()'s
+        self.calls = [0] * (len(PARTS) + 1)
+        self._undo: list[Callable[[], None]] = []
+        self._probe: Callable[[], None] = _nothing
 
-    def tick(now_ns: int, stats: Any) -> None:
-        d = daemon
+    def _owner(self, where: str) -> Any:
+        if where == "records":
+            from trotd.daemon import records
+            return records
+        return getattr(self.daemon, where)
+
+    def _proxy(self, inner: Callable[..., Any], i: int) -> Callable[..., Any]:
+        pc, acc, calls = time.perf_counter_ns, self.acc, self.calls
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t0 = pc()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                acc[i] += pc() - t0
+                calls[i] += 1
+
+        return timed
+
+    def install(self) -> None:
+        for i, (_name, where, attr) in enumerate(PARTS):
+            owner = self._owner(where)
+            if owner is None:  # telemetry off: no part there
+                continue
+            inner = getattr(owner, attr)
+            setattr(owner, attr, self._proxy(inner, i))
+            if where == "records":
+                self._undo.append(lambda o=owner, a=attr, f=inner: setattr(o, a, f))
+            else:
+                self._undo.append(lambda o=owner, a=attr: delattr(o, a))
+        self._probe = self._proxy(_nothing, len(PARTS))
+
+    def probe(self) -> int:
+        """What one proxy adds to a tick's wall time (ns): a proxied call of nothing, timed
+        from outside (right after a tick, on the caches it left)."""
+        pc = time.perf_counter_ns
         t0 = pc()
-        ctl, worker = d.controller, d.worker
-        state = worker.state
-        present = None
-        if ctl.mode is Mode.OFF or ctl.mode is Mode.SITTING:
-            present = ctl.present = d._present_angles(state.present_units)
-        lag = ctl.tracking_fault(now_ns)
-        if lag is not None:
-            d._fault("servo", *lag)
-        t1 = pc()
-        senses = d.senses.snapshot(now_ns)
-        t2 = pc()
-        out = ctl.tick(now_ns, senses)
-        t3 = pc()
-        worker.post(out.goals, out.torque)
-        t4 = pc()
-        events = ctl.events
-        if events:
-            for kind, text in events:
-                d.say(f"{kind}: {text}")
-                d.publish(records.log_record(d.stamp_ns(), f"{kind}: {text}", "controller"))
-            events.clear()
-        d._last_tick_ns = now_ns
-        if stats.overruns:
-            storm = d._storm.check(now_ns, stats.overruns)
-            if storm is not None:
-                d._fault("loop", f"overrun storm: {storm} missed ticks in 1 s", None)
-        d._ticked.set()
-        if ctl.settled:
-            d._settled.set()
-        else:
-            d._settled.clear()
-        router = d.router
-        if router.limiter is not None and router.limiter.pending:
-            router.report_refusals(now_ns)
-        telemetry = d.telemetry
-        t5 = t6 = t7 = pc()
-        if telemetry is not None:
-            due = stats.ticks % d._servos_every == 0
-            snapshot = records.tick_snapshot(
-                now_ns + d._epoch_offset_ns, out, stats, state, d.servo_map,
-                period_ns=d._period_ns, dropped=telemetry.dropped, servos_due=due,
-                table=d._present_angles, present=present)
-            t6 = pc()
-            telemetry.offer_later(records.snapshot_records, snapshot,
-                                  records.tick_records_count(out, due))
-            t7 = pc()
-        if ctl.mode is Mode.WALKING:
-            rows.append((t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, t7 - t6,
-                         t7 - t0, stats.last_late_ns))
+        self._probe()
+        return pc() - t0
 
-    return tick
+    def uninstall(self) -> None:
+        while self._undo:
+            self._undo.pop()()
+
+    def begin(self) -> None:
+        for i in range(len(PARTS)):
+            self.acc[i] = self.calls[i] = 0
+
+    def parts(self) -> list[int]:
+        return self.acc[:len(PARTS)]
+
+
+def _nothing() -> None:
+    """The probe's inner call."""
 
 
 def measure(seconds: float, telemetry: bool, profile: bool, breakdown: bool = False) -> dict:
@@ -124,25 +147,54 @@ def measure(seconds: float, telemetry: bool, profile: bool, breakdown: bool = Fa
         wall: list[int] = []
         cpu: list[int] = []
         late: list[int] = []
+        goals: list[int] = []  # deadline to the tick's SYNC_WRITE written
         parts: list[tuple[int, ...]] = []
-        if breakdown:
-            tick = _sections(daemon, parts)
+        split: Breakdown | None = None
+        # (the deadline of the walking tick whose goals are on their way, goals_sent before)
+        watch: list[tuple[int, int] | None] = [None]
         prof = cProfile.Profile()
-        clock_ns, thread_ns = time.perf_counter_ns, time.thread_time_ns
+        clock_ns, thread_ns, mono_ns = time.perf_counter_ns, time.thread_time_ns, time.monotonic_ns
 
-        def timed(now_ns: int, stats: object) -> None:
+        def hook_goals(worker: Any) -> None:
+            # The bus task's own hook (BusWorker.after_goals: right after the turn's goals
+            # went out), chained to what the daemon put there (the telemetry writer's wake-up).
+            then = worker.after_goals
+
+            def after_goals() -> None:
+                t = mono_ns()  # the loop clock is time.monotonic_ns (TimerfdClock.now_ns)
+                w = watch[0]
+                if w is not None and worker.state.goals_sent > w[1]:
+                    goals.append(t - w[0])
+                    watch[0] = None
+                if then is not None:
+                    then()
+
+            worker.after_goals = after_goals
+
+        def timed(now_ns: int, stats: Any) -> None:
+            nonlocal split
+            if split is None:  # the first tick: bring-up is done, the daemon's objects exist
+                hook_goals(daemon.worker)
+                split = Breakdown(daemon)
+                if breakdown:
+                    split.install()
             walking = daemon.controller.mode is Mode.WALKING
             if profile and walking:
                 prof.enable()
+            split.begin()
             c0, t0 = thread_ns(), clock_ns()
-            tick(now_ns, stats)  # type: ignore[arg-type]
+            tick(now_ns, stats)
             t1, c1 = clock_ns(), thread_ns()
             if profile and walking:
                 prof.disable()
             if walking:
                 wall.append(t1 - t0)
                 cpu.append(c1 - c0)
-                late.append(stats.last_late_ns)  # type: ignore[attr-defined]
+                late.append(stats.last_late_ns)
+                watch[0] = (now_ns - stats.last_late_ns, daemon.worker.state.goals_sent)
+                if breakdown:
+                    each = split.parts()
+                    parts.append((*each, t1 - t0 - sum(each), split.probe()))
 
         daemon._tick = timed  # type: ignore[method-assign]
         # forward at the default 10 cm/s, back and forth, until `seconds` of walking
@@ -152,14 +204,21 @@ def measure(seconds: float, telemetry: bool, profile: bool, breakdown: bool = Fa
             legs.append(f"{way} {d:.0f}cm")
             left -= d / 10.0
             way = "backward" if way == "forward" else "forward"
-        code = asyncio.run(daemon.run(g.parse_script("stand; " + "; ".join(legs)), None))
+        try:
+            code = asyncio.run(daemon.run(g.parse_script("stand; " + "; ".join(legs)), None))
+        finally:
+            if split is not None:
+                split.uninstall()
         if code != 0:
             raise RuntimeError(f"the daemon exited {code}")
     result: dict[str, Any] = {"telemetry": telemetry, "ticks": len(wall),
               "wall_us_p50": _q(wall, 0.5), "wall_us_p99": _q(wall, 0.99),
               "cpu_us_p50": _q(cpu, 0.5), "cpu_us_p99": _q(cpu, 0.99),
-              "wake_us_p50": _q(late, 0.5), "wake_us_p99": _q(late, 0.99)}
+              "wake_us_p50": _q(late, 0.5), "wake_us_p99": _q(late, 0.99),
+              "goals_us_p50": _q(goals, 0.5), "goals_us_p99": _q(goals, 0.99),
+              "goals_ticks": len(goals)}
     if breakdown:
+        result["proxy_us_p50"] = _q([r[-1] for r in parts], 0.5)
         result["breakdown_us_p50"] = {name: _q([r[i] for r in parts], 0.5)
                                       for i, name in enumerate(SECTIONS)}
     if profile:
@@ -225,8 +284,13 @@ def main() -> int:
     print(f"| CPU of the loop's thread | {r['cpu_us_p50']:.0f} us | {r['cpu_us_p99']:.0f} us |")
     print(f"| wake-up, deadline to the tick's start | {r['wake_us_p50']:.0f} us | "
           f"{r['wake_us_p99']:.0f} us |")
+    print(f"| goals' latency, deadline to the SYNC_WRITE written | {r['goals_us_p50']:.0f} us | "
+          f"{r['goals_us_p99']:.0f} us |")
     for name, us in r.get("breakdown_us_p50", {}).items():
         print(f"| part: {name} (p50) | {us:.1f} us | |")
+    if "proxy_us_p50" in r:
+        print(f"| the breakdown's own cost: one proxy, {len(PARTS)} a tick (p50) | "
+              f"{r['proxy_us_p50']:.1f} us | |")
     if a.hot:
         print(f"| warm, back to back (controller + records' snapshot) | {r['hot_us_p50']:.1f} us | "
               f"{r['hot_us_p99']:.1f} us |")
