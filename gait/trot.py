@@ -138,6 +138,8 @@ class HalfCycle:
 
 
 class _Fields(NamedTuple):
+    """GaitState's layout: its 8 fields, then what is worked out from them."""
+
     config: TrotConfig
     motion: Motion | None
     half: HalfCycle | None
@@ -174,7 +176,8 @@ class GaitState(_Fields):
     tick builds one every 20 ms and reads its fields many times: a frozen dataclass's
     ``__init__`` sets each field through ``object.__setattr__`` (issue 10, callgrind: a frozen
     dataclass of 8 fields costs ~13k instructions to build, this tuple ~2.4k) and each
-    property read is a Python call (~0.7-1.1k instructions against ~0.5k for a field).
+    property read is a Python call (0.7k instructions for ``idle``, 1.6k for ``phase``, 4.1k
+    for ``progress``, against 0.2k for a field).
     Built only through ``GaitState(...)`` (the 8 fields above) or ``_state``, which work the
     others out: ``_make``/``_replace`` go through it too, and equality compares the fields.
     """
