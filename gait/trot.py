@@ -414,29 +414,21 @@ def _advance(state: GaitState, elapsed: int, half: HalfCycle) -> GaitState:
 
 def step(state: GaitState, dt_s: float) -> tuple[GaitState, FootTargets, SwingFlags]:
     """Advance by dt_s: (new state, body-frame foot targets, swing flags), LEG_NAMES order."""
-    half = state.half
+    # The 8 fields in one unpacking rather than 8 attribute reads (issue 10: ~0.5k
+    # instructions a tick, callgrind).
+    cfg, motion, half, elapsed, taken, pose, stop, bias = state[:8]
     if half is None:
-        return state, state.config.neutral, NO_SWING
+        return state, cfg.neutral, NO_SWING
     if not 0.0 <= dt_s < 3600.0:
         raise GaitError(f"dt_s must be a finite time >= 0, got {dt_s!r}")
-    cfg = state.config
-    elapsed = state.elapsed_ns + _round(dt_s * 1e9)
+    elapsed += _round(dt_s * 1e9)
     if elapsed >= cfg.half_ns:
         state = _advance(state, elapsed, half)
         half = state.half
         if half is None:
             return state, cfg.neutral, NO_SWING
     else:
-        state = _state(
-            cfg,
-            state.motion,
-            half,
-            elapsed,
-            state.steps_taken,
-            state.pose,
-            state.stop_requested,
-            state.yaw_bias_rad_s,
-        )
+        state = _state(cfg, motion, half, elapsed, taken, pose, stop, bias)
     return state, _feet(cfg, half, state.half_fraction), SWING_FLAGS[half.pair]
 
 
