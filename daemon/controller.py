@@ -39,7 +39,7 @@ import statistics
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import NamedTuple, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import numpy as np
 
@@ -92,6 +92,7 @@ class SenseInputs(NamedTuple):
 
 
 NO_SENSES = SenseInputs()
+_new_tuple = tuple.__new__
 
 
 class TickOutput(NamedTuple):
@@ -185,30 +186,56 @@ def _lerp_angles(a: JointAngles, b: JointAngles, s: float) -> JointAngles:
 
 class GoalUnits:
     """``ServoMap.goals`` with each joint's constants worked out once (issue 10: the tick's
-    cost): the same float operations in the same order as ``JointCalibration.to_units``, so
-    the same units, and ``to_units`` itself raises the same ServoLimitError for a joint out of
-    its range."""
+    cost), the same units bit for bit, and ``ServoMap.goals`` itself raises the same
+    ServoLimitError (naming the joint) when a joint is out of its range.
 
-    __slots__ = ("servo_map", "_joints")
+    ``JointCalibration.to_units`` is ``round(512 + direction * (a - centre) * UNITS_PER_RAD)``;
+    here it is ``round(512.0 + (a - centre) * (direction * UNITS_PER_RAD))``. For a direction
+    of +1 or -1 the two are the same double: multiplying by -1 only flips the sign, and IEEE
+    754 rounding to nearest is symmetric in sign, so (-t) * U == t * (-U) exactly; the int
+    512 becomes the double 512.0 exactly in ``512 + x``, and addition commutes exactly. A map
+    with any other direction (the config allows only +-1), or not 4 legs of 3 joints, goes
+    the long way (``ServoMap.goals``). Rounding: ``float.__round__``, what ``round`` calls for
+    a float, without ``round``'s look-up of ``__round__`` on the type (a bound method built
+    and freed per joint). Written out per leg rather than a loop per joint: callgrind, a
+    walking tick's goals 33.5k -> ~19k instructions (/tmp/h2/micro_goal.py)."""
+
+    __slots__ = ("servo_map", "_legs", "_ids")
 
     def __init__(self, servo_map: ServoMap) -> None:
         self.servo_map = servo_map
-        self._joints = tuple((j.servo_id, j.direction, math.radians(j.centre_deg), j.min_units,
-                              j.max_units) for j in servo_map.joints)
+        joints = servo_map.joints
+        self._ids = dict.fromkeys((j.servo_id for j in joints), 0)  # the goals' order
+        # Per leg: (id, centre rad, units per rad signed, min units, max units) x 3, flat.
+        self._legs: tuple[tuple[Any, ...], ...] | None = None
+        if len(joints) == 12 and all(j.direction in (1, -1) for j in joints):
+            self._legs = tuple(
+                tuple(x for j in joints[i:i + 3] for x in (
+                    j.servo_id, math.radians(j.centre_deg), j.direction * UNITS_PER_RAD,
+                    j.min_units, j.max_units))
+                for i in range(0, 12, 3))
 
     def __call__(self, angles: Sequence[Sequence[float]]) -> dict[int, int]:
-        out: dict[int, int] = {}
-        joints = self._joints
-        k = 0
-        for leg in angles:
-            for a in leg:
-                sid, direction, centre_rad, lo, hi = joints[k]
-                units = round(AX12_CENTRE_UNITS + direction * (a - centre_rad) * UNITS_PER_RAD)
-                if not lo <= units <= hi:
-                    self.servo_map.joints[k].to_units(a)  # raises, naming the joint
-                out[sid] = units
-                k += 1
+        legs = self._legs
+        if legs is None:
+            return self.servo_map.goals(angles)
+        out = self._ids.copy()  # 12 keys already: no resize as they are set
+        r = _round
+        for (a0, a1, a2), (s0, c0, d0, l0, h0, s1, c1, d1, l1, h1, s2, c2, d2, l2, h2) in zip(
+                angles, legs, strict=True):
+            u0 = r(_CENTRE + (a0 - c0) * d0)
+            u1 = r(_CENTRE + (a1 - c1) * d1)
+            u2 = r(_CENTRE + (a2 - c2) * d2)
+            if not (l0 <= u0 <= h0 and l1 <= u1 <= h1 and l2 <= u2 <= h2):
+                return self.servo_map.goals(angles)  # raises, naming the joint
+            out[s0] = u0
+            out[s1] = u1
+            out[s2] = u2
         return out
+
+
+_CENTRE = float(AX12_CENTRE_UNITS)
+_round = float.__round__
 
 
 # Range-closed distance (issue 11). The HC-SR04's spec: 3 mm resolution (drivers/hcsr04.py
@@ -348,12 +375,15 @@ class Controller:
         self.obstacle_stop_m = obstacle_stop_m
         self.heading_gain_per_s = heading_gain_per_s
         self.senses = NO_SENSES
-        self._current: g.Move | g.Turn | g.Walk | None = None
+        self._current: g.Move | g.Turn | g.Walk | None = None  # set by _set_current only
+        self._turning = False  # _current turns (a turn, or a walk with a turn rate)
+        self._current_forward = False  # _current walks forward (the rangefinder sees ahead)
         self._hold_yaw_rad: float | None = None
-        # (half-cycle index, progress_m, bearing - hold - odometry yaw) of each fresh compass
-        # reading of the straight motion being walked; the stamp of the last one; the last
-        # half cycle judged; the odometry at the start (x_m, y_m, yaw_rad).
-        self._hold_samples: list[tuple[int, float, float]] = []
+        # (progress_m, bearing - hold - odometry yaw) of each fresh compass reading of the
+        # straight motion being walked, by the index of the half cycle it was taken in; the
+        # stamp of the last one; the last half cycle judged; the odometry at the start (x_m,
+        # y_m, yaw_rad).
+        self._hold_samples: dict[int, list[tuple[float, float]]] = {}
         self._hold_origin = (0.0, 0.0, 0.0)
         self._hold_kicked = False  # a kick this motion: held on the filtered bearing
         self._hold_stamp = -1
@@ -596,8 +626,15 @@ class Controller:
             return None
         off = self._off_track
         bound = self.tracking_error_units
+        tracking = bus.tracking
+        # Every joint within the bound and none counted off (every tick of a healthy walk):
+        # nothing to look at or to forget. The largest error is the first field of the
+        # largest value (tuples compare field by field); one C loop rather than a Python one
+        # a servo (issue 10: the check ~10.4k -> ~3k instructions a tick, callgrind).
+        if not off and (not tracking or max(tracking.values())[0] <= bound):
+            return None
         worst: tuple[int, int, int] | None = None  # (error units, id, since)
-        for sid, (error_units, stamp_ns, closing) in bus.tracking.items():
+        for sid, (error_units, stamp_ns, closing) in tracking.items():
             # A servo still closing in is late, not lost: a goal faster than it turns, a
             # loaded leg. One that stays far and does not move is limp, blocked, or slipped.
             if error_units <= bound or closing:
@@ -624,7 +661,7 @@ class Controller:
         if self._current is not None and self.last_motion is not None:
             self.last_motion["ended_on"] = "stop"
             self.last_motion["why"] = "abandoned (estop or fault)"
-        self._current = None
+        self._set_current(None)
         self._hold_yaw_rad = None
         self._rc = None
         self._idle_since_ns = -1
@@ -684,8 +721,7 @@ class Controller:
         self._last_odom_yaw = odom_yaw
         if self._yaw_filtered is not None:
             self._yaw_filtered += turned
-        cur = self._current
-        if isinstance(cur, g.Turn) or (isinstance(cur, g.Walk) and cur.wz_rad_s != 0):
+        if self._turning:
             self._turned_at_ns = now_ns  # a turn, not heading hold's own small corrections
         measured = self.senses.yaw_rad
         if measured is None or self.senses.yaw_stamp_ns <= self._turned_at_ns:
@@ -738,9 +774,11 @@ class Controller:
             self._odom_gait, self._odom = gait, gait.odometry
         odom = self._odom
         assert odom is not None
-        return TickOutput._make((goals, torque, angles, feet, swing, self.mode, self.activity,
-                                 self.motion_text, gait.progress, gait.phase,
-                                 len(self.queue), odom.as_tuple()))
+        x_m, y_m, yaw_rad = odom  # a Pose2 is a NamedTuple: Pose2.as_tuple without the call
+        # TickOutput._make without its frame: _make is tuple.__new__ and a length check.
+        return _new_tuple(TickOutput, (goals, torque, angles, feet, swing, self.mode,
+                                       self.activity, self.motion_text, gait.progress,
+                                       gait.phase, len(self.queue), (x_m, y_m, yaw_rad)))
 
     def _posture_step(self, now_ns: int) -> tuple[JointAngles, FootTargets | None]:
         p = self._posture
@@ -787,19 +825,22 @@ class Controller:
             self._sense()
         self.gait, feet, swing = trot.step(self.gait, self.dt_s)
         gait = self.gait
-        if gait.half is not None:
+        half = gait.half
+        if half is not None:
             odom = gait.odometry
             self._odom_gait, self._odom = gait, odom  # _output and the next yaw filter's
-            self._odom_hist.append((now_ns, odom.x_m, odom.y_m, gait.half_fraction,
-                                    abs(gait.half.odom[0]) / self.params.max_step_m))
+            x_m, y_m, _ = odom
+            self._odom_hist.append((now_ns, x_m, y_m, gait.half_fraction,
+                                    abs(half.odom[0]) / self.params.max_step_m))
             self._idle_since_ns = -1
-        elif self._idle_since_ns < 0:
+            return feet, swing  # not idle: nothing ends this tick
+        if self._idle_since_ns < 0:
             self._idle_since_ns = now_ns  # standing from now
-        if gait.idle and self.mode is Mode.WALKING and not self.queue \
-                and not self._walking_velocity:
-            self._motion_done()
-        if gait.idle and self._current is not None and not self._walking_velocity:
-            self._end_motion()
+        if gait.idle and not self._walking_velocity:
+            if self.mode is Mode.WALKING and not self.queue:
+                self._motion_done()
+            if self._current is not None:
+                self._end_motion()
         return feet, swing
 
     def _motion_done(self) -> None:
@@ -829,14 +870,21 @@ class Controller:
                     f"{stop * 100:.0f} cm stop distance")
         return None
 
-    def _begin_motion(self, cmd: g.Move | g.Turn | g.Walk) -> None:
+    def _set_current(self, cmd: g.Move | g.Turn | g.Walk | None) -> None:
+        """The motion running, and what the tick asks of it, worked out once (issue 10)."""
         self._current = cmd
+        self._turning = isinstance(cmd, g.Turn) or (isinstance(cmd, g.Walk)
+                                                    and cmd.wz_rad_s != 0)
+        self._current_forward = self._forward(cmd)
+
+    def _begin_motion(self, cmd: g.Move | g.Turn | g.Walk) -> None:
+        self._set_current(cmd)
         self.stop_reason = None
         straight = isinstance(cmd, g.Move) or (isinstance(cmd, g.Walk) and cmd.wz_rad_s == 0)
         if straight and self.heading_gain_per_s is not None:
             if self._hold_yaw_rad is None or not isinstance(cmd, g.Walk):
                 self._hold_yaw_rad = self._yaw_filtered
-                self._hold_samples = []
+                self._hold_samples = {}
                 self._hold_half = -1
                 self._hold_origin = self.gait.odometry.as_tuple()
                 self._hold_kicked = False
@@ -847,7 +895,7 @@ class Controller:
 
     def _end_motion(self) -> None:
         self._finish_range_closed()
-        self._current = None
+        self._set_current(None)
         self._hold_yaw_rad = None
         if self.gait.yaw_bias_rad_s:
             self.gait = trot.set_yaw_bias(self.gait, 0.0)
@@ -858,12 +906,15 @@ class Controller:
         stop = self.obstacle_stop_m
         range_m = self.senses.range_m
         if (stop is not None and range_m is not None and not gait.stopping
-                and self.stop_reason is None and self._forward(self._current)
+                and self.stop_reason is None and self._current_forward
                 and gait.half is not None):
             # Travel still to come if the stop is asked now: the rest of this half cycle,
             # then the closing half step.
-            step_x = max(0.0, gait.half.twist[0])
-            body_x = max(0.0, gait.half.body[0])
+            # max(0.0, x) without the call (it returns 0.0 unless x > 0.0, NaN too)
+            step_x = gait.half.twist[0]
+            step_x = step_x if step_x > 0.0 else 0.0
+            body_x = gait.half.body[0]
+            body_x = body_x if body_x > 0.0 else 0.0
             # The reading is range_age_s old: the body has come closer since.
             ahead = range_m - self.senses.range_age_s * body_x / self.params.half_cycle_s
             if gait.at_boundary:
@@ -906,25 +957,36 @@ class Controller:
             return bias
         senses = self.senses
         x0, y0, w0 = self._hold_origin
-        odom = gait.odometry
+        odom = self._odom if gait is self._odom_gait else gait.odometry  # a pure function
+        assert odom is not None
         progress = (odom.x_m - x0) * math.cos(w0) + (odom.y_m - y0) * math.sin(w0)
         turned = math.remainder(odom.yaw_rad - w0, math.tau)
         if senses.yaw_rad is not None and senses.yaw_stamp_ns != self._hold_stamp:
             self._hold_stamp = senses.yaw_stamp_ns
-            self._hold_samples.append((half.index, progress, math.remainder(
-                senses.yaw_rad - hold - turned, math.tau)))
+            sample = (progress, math.remainder(senses.yaw_rad - hold - turned, math.tau))
+            samples = self._hold_samples.get(half.index)
+            if samples is None:
+                self._hold_samples[half.index] = [sample]
+            else:
+                samples.append(sample)
         if half.index == self._hold_half:
             return bias
         self._hold_half = i = half.index
-        ref = [(p, d) for k, p, d in self._hold_samples if k in _HOLD_REF_HALVES]
-        cur = [(p, d) for k, p, d in self._hold_samples if i - 2 <= k < i]
-        if i < 6 or half.closing or not ref or not cur:
+        if i < 6 or half.closing:
             return 0.0
-        p_ref = statistics.fmean(p for p, _ in ref)
-        p_cur = statistics.fmean(p for p, _ in cur)
+        # The samples of the reference halves and of the last two, by half cycle: not a walk
+        # through every sample of the motion at each half cycle (issue 10: that grew with the
+        # walk's length). The same means: fmean is fsum (exact, whatever the order) / count.
+        by_half = self._hold_samples
+        ref = [s for k in _HOLD_REF_HALVES for s in by_half.get(k, ())]
+        cur = [s for k in range(i - 2, i) for s in by_half.get(k, ())]
+        if not ref or not cur:
+            return 0.0
+        p_ref = statistics.fmean([p for p, _ in ref])
+        p_cur = statistics.fmean([p for p, _ in cur])
         if abs(p_cur - p_ref) < 0.01:  # not walked far enough (or sideways) to tell a rate
             return 0.0
-        change = statistics.fmean(d for _, d in cur) - statistics.fmean(d for _, d in ref)
+        change = statistics.fmean([d for _, d in cur]) - statistics.fmean([d for _, d in ref])
         # The drift before the first steady cycle, at the rate since.
         error = -(turned + change * p_cur / (p_cur - p_ref))
         if abs(error) < HEADING_DEAD_BAND_RAD:

@@ -5,6 +5,7 @@ the controller's goal units against ``ServoMap.goals``, the records' present ang
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import replace
 
 import pytest
@@ -17,6 +18,8 @@ from trotd.daemon.bus_task import BusState, ServoHealth
 from trotd.daemon.clock import LoopStats
 from trotd.daemon.config import load_config
 from trotd.daemon.controller import Controller, GoalUnits
+from trotd.daemon.safety import Mode
+from trotd.drivers.dynamixel.calibration import AX12_CENTRE_UNITS, UNITS_PER_RAD
 from trotd.drivers.errors import ServoLimitError
 
 CFG = load_config()
@@ -121,3 +124,120 @@ def test_a_ticks_snapshot_gives_its_records_after_the_loop_has_moved_on() -> Non
         got = records.snapshot_records(snapshot)
         assert got == expected
         assert len(got) == records.tick_records_count(out, due)
+
+
+@pytest.mark.parametrize("servo_map", [MAP, ODD], ids=["default", "odd"])
+def test_goal_units_at_every_rounding_tie(servo_map) -> None:  # type: ignore[no-untyped-def]
+    """The folded scale (``(a - centre) * (direction * UNITS_PER_RAD)``) against ``to_units``
+    where a difference of one ulp decides the unit: each joint at the angle of every half
+    unit of its range, and one ulp either side of it."""
+    fast = GoalUnits(servo_map)
+    rest = [[math.radians(j.centre_deg) for j in servo_map.joints[i:i + 3]]
+            for i in range(0, 12, 3)]
+    checked = 0
+    for k, j in enumerate(servo_map.joints):
+        c, d = math.radians(j.centre_deg), j.direction
+        for n in range(j.min_units, j.max_units + 1):
+            tie = c + (n + 0.5 - AX12_CENTRE_UNITS) / (d * UNITS_PER_RAD)
+            for a in (math.nextafter(tie, -math.inf), tie, math.nextafter(tie, math.inf)):
+                pose = [list(leg) for leg in rest]
+                pose[k // 3][k % 3] = a
+                try:
+                    expected = servo_map.goals(pose)
+                except ServoLimitError as e:
+                    with pytest.raises(ServoLimitError, match=re.escape(str(e))):
+                        fast(pose)
+                    continue
+                assert fast(pose) == expected
+                checked += 1
+    assert checked > 12 * 500 * 2
+
+
+def test_goal_units_of_a_map_with_another_direction_go_the_long_way() -> None:
+    """A direction other than +-1 (the config refuses it; a ServoMap need not): the scale is
+    not folded, the units are the map's."""
+    odd = replace(MAP, joints=tuple(replace(j, direction=2 if i == 4 else j.direction)
+                                    for i, j in enumerate(MAP.joints)))
+    fast = GoalUnits(odd)
+    for t in range(-50, 51):
+        pose = tuple(tuple(0.01 * t * (1 + i) + 0.003 * k for k in range(3)) for i in range(4))
+        try:
+            expected = odd.goals(pose)
+        except ServoLimitError:
+            with pytest.raises(ServoLimitError):
+                fast(pose)
+        else:
+            assert fast(pose) == expected
+
+
+def _tracking_fault_before(ctl: Controller, off: dict[int, int], tracking, now_ns: int):  # type: ignore[no-untyped-def]
+    """Controller.tracking_fault as it was before its short cut (issue 10), with ``off`` for
+    the controller's ``_off_track``: the reference."""
+    bound = ctl.tracking_error_units
+    worst = None
+    for sid, (error_units, stamp_ns, closing) in tracking.items():
+        if error_units <= bound or closing:
+            if off:
+                off.pop(sid, None)
+            continue
+        since = off.setdefault(sid, stamp_ns)
+        if now_ns - since >= ctl.tracking_error_ns and (worst is None or error_units > worst[0]):
+            worst = (error_units, sid, since)
+    if worst is None:
+        return None
+    error_units, sid, since = worst
+    return (f"{ctl._servo_name(sid)} is {error_units * 300.0 / 1023.0:.0f} deg from its goal "
+            f"for {(now_ns - since) / 1e9:.1f} s: it does not follow (limp after an alarm "
+            "shutdown, blocked, or a slipped horn?)", sid)
+
+
+# Errors in units (the default bound is 20 deg: 68.2 units), the values either side of it
+# most often.
+errors = st.one_of(st.sampled_from([0, 3, 67, 68, 69, 70]), st.integers(0, 140))
+reads = st.lists(st.tuples(st.sampled_from(MAP.ids), errors, st.booleans()), max_size=14)
+
+
+def _compare_tracking(steps) -> int:  # type: ignore[no-untyped-def]
+    """Tick by tick against the reference: the same answers and the same servos counted off.
+    Returns how many ticks answered a fault."""
+    ctl = Controller(CFG.robot_geometry(), CFG.gait_params(), MAP, dt_s=0.02)
+    bus = BusState(present_units={sid: 512 for sid in MAP.ids})
+    ctl.bus = bus
+    ctl.mode = Mode.WALKING
+    off: dict[int, int] = {}
+    now = 0
+    faults = 0
+    for batch, clear, dt in steps:
+        now += dt
+        if clear:
+            bus.tracking.clear()
+        for sid, error, closing in batch:
+            bus.tracking[sid] = (error, now, closing)
+        expected = _tracking_fault_before(ctl, off, dict(bus.tracking), now)
+        assert ctl.tracking_fault(now) == expected
+        assert ctl._off_track == off
+        assert list(ctl._off_track) == list(off)
+        faults += expected is not None
+    return faults
+
+
+@settings(max_examples=200, deadline=None)
+@given(steps=st.lists(st.tuples(reads, st.booleans(), st.integers(0, 400_000_000)),
+                      min_size=1, max_size=40))
+def test_tracking_fault_is_what_it_was_before_its_short_cut(steps) -> None:  # type: ignore[no-untyped-def]
+    """Whatever the bus reads: errors either side of the bound, closing or not, servos read
+    or dropped."""
+    _compare_tracking(steps)
+
+
+def test_tracking_fault_as_before_through_each_case() -> None:
+    """One run that meets each case for certain: all within the bound (68.2 units), one just
+    past it (69) until it faults, one far but closing, back within, the reads dropped."""
+    assert _compare_tracking([
+        ([(1, 3, False), (2, 68, False)], False, 20_000_000),
+        ([(2, 69, False)], False, 20_000_000),
+        ([(2, 69, False), (3, 120, True)], False, 300_000_000),
+        ([(2, 69, False)], False, 300_000_000),
+        ([(2, 3, False)], False, 20_000_000),
+        ([(4, 90, False)], True, 20_000_000),
+        ([(4, 90, False)], False, 600_000_000)]) == 2
