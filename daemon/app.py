@@ -2,9 +2,9 @@
 
 One tick, from the timer to the bus and to the records:
 
-1. ``control`` sleeps on the clock to the next absolute deadline (daemon/clock.py
-   ``run_fixed_rate``; a timerfd on real time, the simulation's clock in fast mode) and calls
-   ``Daemon._tick`` below, which never awaits.
+1. At each absolute deadline ``Daemon._tick`` below runs, and never awaits (daemon/clock.py
+   ``run_fixed_rate``, the ``control`` task: on real time straight from the timerfd's reader
+   callback; on the simulation's clock in fast mode, or a test's, the task sleeps and calls it).
 2. ``_tick`` takes the senses' ``snapshot(now_ns)`` (daemon/senses.py: the fresh range and
    heading) and calls ``Controller.tick(now_ns, senses)`` (daemon/controller.py: safety mode
    through daemon/safety.py, gait and posture from gait/, inverse kinematics, calibration to

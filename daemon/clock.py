@@ -6,6 +6,10 @@ wakes within tens of microseconds of it; asyncio's own timers round every wait u
 millisecond (epoll's resolution), which alone would put ~1 ms of jitter on a 20 ms tick.
 Elsewhere it falls back to ``asyncio.sleep``. ``FakeClock`` is for tests: time moves only
 when the test says so. No busy-waiting anywhere.
+
+``run_fixed_rate`` is the control loop: on the timerfd clock each tick runs in the timerfd's
+reader callback (``TimerfdClock.run_ticks``), elsewhere the loop's coroutine sleeps and calls
+it; one ``FixedRate`` keeps the deadlines, overruns and ``LoopStats`` for both.
 """
 
 from __future__ import annotations
@@ -82,6 +86,7 @@ class TimerfdClock:
         self._spec_ref = ctypes.byref(self._spec)
         self._loop: asyncio.AbstractEventLoop | None = None  # the one the reader is on
         self._waiter: asyncio.Future[None] | None = None
+        self._ticks: Callable[[], None] | None = None  # run_ticks's callback, while it runs
 
     def now_ns(self) -> int:
         return time.monotonic_ns()
@@ -90,26 +95,82 @@ class TimerfdClock:
         if t_ns <= time.monotonic_ns():
             await asyncio.sleep(0)
             return
-        spec = self._spec
-        spec.it_value.tv_sec, spec.it_value.tv_nsec = divmod(t_ns, 1_000_000_000)
-        if self._settime(self._fd, _TFD_TIMER_ABSTIME, self._spec_ref, None) != 0:
-            err = ctypes.get_errno()
-            raise OSError(err, f"timerfd_settime: {os.strerror(err)}")
+        self._arm(t_ns)
         loop = asyncio.get_running_loop()
-        if loop is not self._loop:
-            self._detach()
-            loop.add_reader(self._fd, self._expired)
-            self._loop = loop
+        self._attach(loop)
         fut = self._waiter = loop.create_future()
         try:
             await fut
         finally:
             self._waiter = None
 
+    async def run_ticks(self, rate: FixedRate, max_ticks: int | None = None) -> None:
+        """The fixed-rate loop with each tick run in the timerfd's reader callback, right
+        after the expiry is read (``run_fixed_rate``): returns after ``max_ticks`` ticks, raises
+        what a tick raised (no tick runs after it), and stops the ticks when cancelled. One
+        loop at a time; not with ``sleep_until`` at the same time."""
+        loop = asyncio.get_running_loop()
+        done: asyncio.Future[None] = loop.create_future()
+        stats = rate.stats
+
+        def expired() -> None:  # the reader callback: no await, nothing scheduled
+            if done.done():  # cancelled (Task.cancel cancels the future it awaits at once)
+                return  # or ended: no tick after that, as on the coroutine path
+            try:
+                rate.fire(time.monotonic_ns())
+                if max_ticks is not None and stats.ticks >= max_ticks:
+                    self._ticks = None
+                    done.set_result(None)
+                    return
+                self._arm(rate.due())
+            except Exception as exc:  # the control task raises it, as the coroutine path
+                self._ticks = None
+                if not done.done():
+                    done.set_exception(exc)
+
+        if max_ticks is not None and stats.ticks >= max_ticks:
+            return
+        self._attach(loop)
+        self._ticks = expired
+        try:
+            # A deadline already past expires at once (timer_settime(2): "If the specified
+            # absolute time has already passed, then the timer expires immediately"; timerfd
+            # arms the same hrtimer), so a late tick is followed by the next one at once, as
+            # sleep_until's asyncio.sleep(0) does.
+            self._arm(rate.due())
+            await done
+        finally:
+            self._ticks = None
+            self._disarm()
+
+    def _arm(self, t_ns: int) -> None:
+        spec = self._spec
+        spec.it_value.tv_sec, spec.it_value.tv_nsec = divmod(max(t_ns, 1), 1_000_000_000)
+        if self._settime(self._fd, _TFD_TIMER_ABSTIME, self._spec_ref, None) != 0:
+            err = ctypes.get_errno()
+            raise OSError(err, f"timerfd_settime: {os.strerror(err)}")
+
+    def _disarm(self) -> None:
+        if self._fd < 0:
+            return
+        spec = self._spec
+        spec.it_value.tv_sec = spec.it_value.tv_nsec = 0  # it_value zero: disarmed
+        self._settime(self._fd, 0, self._spec_ref, None)
+
+    def _attach(self, loop: asyncio.AbstractEventLoop) -> None:
+        if loop is not self._loop:
+            self._detach()
+            loop.add_reader(self._fd, self._expired)
+            self._loop = loop
+
     def _expired(self) -> None:
         try:
             os.read(self._fd, 8)
         except BlockingIOError:
+            return
+        ticks = self._ticks
+        if ticks is not None:
+            ticks()
             return
         fut = self._waiter
         if fut is not None and not fut.done():
@@ -205,6 +266,44 @@ class OverrunStorm:
         return len(window) if len(window) >= self.limit else None
 
 
+class FixedRate:
+    """The fixed-rate loop's arithmetic, one implementation for both ways of running it
+    (``run_fixed_rate``): deadlines start + k*period, the overruns counted and skipped (never
+    burst through), ``LoopStats`` kept, the tick called. ``due()`` is the next deadline;
+    ``fire(now_ns)`` runs the tick woken for it at ``now_ns``."""
+
+    __slots__ = ("clock", "period_ns", "tick", "stats", "start", "k", "prev", "deadline")
+
+    def __init__(self, clock: Clock, period_ns: int, tick: Callable[[int, LoopStats], None],
+                 stats: LoopStats) -> None:
+        self.clock, self.period_ns, self.tick, self.stats = clock, period_ns, tick, stats
+        self.start = self.prev = clock.now_ns()
+        self.k = 0
+        self.deadline = self.start
+
+    def due(self) -> int:
+        """The next deadline (the one after the last tick's, skipped ones excluded)."""
+        self.k += 1
+        self.deadline = self.start + self.k * self.period_ns
+        return self.deadline
+
+    def fire(self, now: int) -> None:
+        stats, period_ns = self.stats, self.period_ns
+        late = now - self.deadline
+        if late >= period_ns:
+            missed = late // period_ns
+            stats.overruns += missed
+            self.k += missed
+        stats.last_late_ns = late
+        if late > stats.max_late_ns:
+            stats.max_late_ns = late
+        stats.last_period_ns = now - self.prev
+        self.prev = now
+        self.tick(now, stats)
+        stats.ticks += 1
+        stats.last_compute_ns = self.clock.now_ns() - now
+
+
 async def run_fixed_rate(
     clock: Clock,
     period_ns: int,
@@ -217,24 +316,19 @@ async def run_fixed_rate(
 
     A tick that wakes after its next deadline has passed counts the missed deadlines as
     overruns and skips them: the loop never bursts to catch up. ``tick`` must not await.
+
+    On the real clock (a clock with ``run_ticks``: ``TimerfdClock``) the tick runs in the
+    timerfd's reader callback: no future set, no task step scheduled, no coroutine chain
+    resumed between the expiry and the tick (issue 10: the wake-up path). Elsewhere (a
+    FakeClock, the sim's clock) this coroutine sleeps on the clock and calls the tick itself.
+    Either way this coroutine (the daemon's ``control`` task) lasts as long as the loop:
+    cancelling it stops the ticks, and an exception from a tick is raised here.
     """
-    start = clock.now_ns()
-    k = 0
-    prev = start
+    rate = FixedRate(clock, period_ns, tick, stats)
+    run_ticks = getattr(clock, "run_ticks", None)  # TimerfdClock's
+    if run_ticks is not None:
+        await run_ticks(rate, max_ticks)
+        return
     while max_ticks is None or stats.ticks < max_ticks:
-        k += 1
-        deadline = start + k * period_ns
-        await clock.sleep_until(deadline)
-        now = clock.now_ns()
-        late = now - deadline
-        if late >= period_ns:
-            missed = late // period_ns
-            stats.overruns += missed
-            k += missed
-        stats.last_late_ns = late
-        stats.max_late_ns = max(stats.max_late_ns, late)
-        stats.last_period_ns = now - prev
-        prev = now
-        tick(now, stats)
-        stats.ticks += 1
-        stats.last_compute_ns = clock.now_ns() - now
+        await clock.sleep_until(rate.due())
+        rate.fire(clock.now_ns())
