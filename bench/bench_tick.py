@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import cProfile
+import functools
 import io
 import json
 import pstats
@@ -101,10 +102,8 @@ class Breakdown:
                 continue
             inner = getattr(owner, attr)
             setattr(owner, attr, self._proxy(inner, i))
-            if where == "records":
-                self._undo.append(lambda o=owner, a=attr, f=inner: setattr(o, a, f))
-            else:
-                self._undo.append(lambda o=owner, a=attr: delattr(o, a))
+            self._undo.append(functools.partial(setattr, owner, attr, inner)
+                              if where == "records" else functools.partial(delattr, owner, attr))
         self._probe = self._proxy(_nothing, len(PARTS))
 
     def probe(self) -> int:
@@ -191,6 +190,7 @@ def measure(seconds: float, telemetry: bool, profile: bool, breakdown: bool = Fa
                 wall.append(t1 - t0)
                 cpu.append(c1 - c0)
                 late.append(stats.last_late_ns)
+                assert daemon.worker is not None
                 watch[0] = (now_ns - stats.last_late_ns, daemon.worker.state.goals_sent)
                 if breakdown:
                     each = split.parts()

@@ -21,6 +21,7 @@ from _daemon import QUICK_POSTURES, poll, quiet_config, running
 
 from trotd.daemon.app import Daemon
 from trotd.daemon.clock import FakeClock, LoopStats, TimerfdClock, run_fixed_rate, system_clock
+from trotd.daemon.controller import SenseInputs, TickOutput
 from trotd.daemon.safety import Mode
 
 MS = 1_000_000
@@ -161,11 +162,11 @@ async def test_a_daemon_whose_tick_raises_ends_with_that_error(tmp_path: Path,
     real = daemon.controller.tick
     calls = [0]
 
-    def tick(*args: object, **kwargs: object) -> object:
+    def tick(now_ns: int, senses: SenseInputs | None = None) -> TickOutput:
         calls[0] += 1
         if calls[0] == 10:
             raise RuntimeError("the controller broke")
-        return real(*args, **kwargs)
+        return real(now_ns, senses)
 
     daemon.controller.tick = tick  # type: ignore[method-assign]
     with pytest.raises(ExceptionGroup) as info:
