@@ -124,7 +124,7 @@ def test_the_scripted_runs_tick_for_tick_as_recorded() -> None:
     for (hold, rc, cal) in CASES:
         outs, ctl = _run(hold=hold, range_closed=rc, calibrated=cal)
         assert ctl.fault is None and len(outs) > 2500
-        walked = []
+        walked: list[str] = []
         for out in outs:
             if out.motion and (not walked or walked[-1] != out.motion):
                 walked.append(out.motion)
