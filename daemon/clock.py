@@ -84,6 +84,7 @@ class TimerfdClock:
         self._fd = fd
         self._spec = _Itimerspec()
         self._spec_ref = ctypes.byref(self._spec)
+        self._value = self._spec.it_value  # a view into _spec's buffer, made once
         self._loop: asyncio.AbstractEventLoop | None = None  # the one the reader is on
         self._waiter: asyncio.Future[None] | None = None
         self._ticks: Callable[[], None] | None = None  # run_ticks's callback, while it runs
@@ -144,8 +145,8 @@ class TimerfdClock:
             self._disarm()
 
     def _arm(self, t_ns: int) -> None:
-        spec = self._spec
-        spec.it_value.tv_sec, spec.it_value.tv_nsec = divmod(max(t_ns, 1), 1_000_000_000)
+        value = self._value
+        value.tv_sec, value.tv_nsec = divmod(max(t_ns, 1), 1_000_000_000)
         if self._settime(self._fd, _TFD_TIMER_ABSTIME, self._spec_ref, None) != 0:
             err = ctypes.get_errno()
             raise OSError(err, f"timerfd_settime: {os.strerror(err)}")
@@ -153,8 +154,8 @@ class TimerfdClock:
     def _disarm(self) -> None:
         if self._fd < 0:
             return
-        spec = self._spec
-        spec.it_value.tv_sec = spec.it_value.tv_nsec = 0  # it_value zero: disarmed
+        value = self._value
+        value.tv_sec = value.tv_nsec = 0  # it_value zero: disarmed
         self._settime(self._fd, 0, self._spec_ref, None)
 
     def _attach(self, loop: asyncio.AbstractEventLoop) -> None:
