@@ -24,7 +24,7 @@ source go through daemon/commands.py; ``watchdog`` tells systemd (daemon/systemd
 or SIGINT: stop, sit, torque off, flush the log, exit 0. A second signal cuts torque at once.
 
 Public, for the harness (daemon/harness.py) and tests: ``controller``, ``senses``,
-``backend``, ``stats``, ``started``, ``stamp_ns()``, ``publish(record)``,
+``backend``, ``stats``, ``started``, ``stamp_ns()``, ``publish(record)``, ``status()``,
 ``handle_command(payload, source)``, ``request_shutdown()``; ``summary`` after ``run``.
 """
 
@@ -211,7 +211,7 @@ class Daemon:
         if telemetry.log_path is not None:
             self._print(f"log: {telemetry.log_path}")
         if tcfg.zenoh.enabled:
-            telemetry.serve(self.handle_command, self.controller.status, gate=self.router.gate)
+            telemetry.serve(self.handle_command, self.status, gate=self.router.gate)
             if (session := telemetry.session) is not None:  # whose queries: commands.py, H6
                 self.router.verify_with(lambda: [str(t.zid) for t in session.info.transports()])
 
@@ -299,6 +299,12 @@ class Daemon:
                 telemetry.wake()
 
     # --- tasks --------------------------------------------------------------------------
+    def status(self) -> dict[str, Any]:
+        """What the ``status`` query answers (the hub adds ``telemetry``): the controller's
+        state and each sense's (``Senses.status``: its state and the warning said and not
+        yet ended, as stderr and the ``fault`` topic said it)."""
+        return {**self.controller.status(), "senses": self.senses.status()}
+
     def _status_text(self) -> str:
         s = self.controller.status()
         return f"{s['mode']} {s['activity']}; ticks {self.stats.ticks}, overruns " \

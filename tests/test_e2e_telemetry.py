@@ -469,6 +469,11 @@ def test_trotd_status_answers_the_state(walk: Walk) -> None:
         assert answer["telemetry"]["log"] == str(walk.log)
         assert answer["telemetry"]["dropped"] == 0
     assert walk.status_standing is not None
+    # Each sense's state and the warning said and not yet ended (none: all answer).
+    senses = walk.status_standing.answer["senses"]
+    assert set(senses) == {"attitude", "range", "button", "link"}
+    assert senses["attitude"]["state"] == "ok" and senses["range"]["state"] == "ok"
+    assert all(s["warning"] is None for s in senses.values()), senses
     odometry = walk.status_standing.answer["odometry"]
     assert odometry["x_m"] == pytest.approx(walk.after_forward["odometry"][0], abs=1e-4)
 
