@@ -154,6 +154,12 @@ DEG_PER_UNIT = 300.0 / 1023.0  # AX-12A position units (spec)
 TRACKING_ERROR_DEG = 20.0
 TRACKING_ERROR_S = 0.5
 _TRACKED = (Mode.SITTING, Mode.STANDING, Mode.WALKING)  # goals go out, torque on
+# The modes the tick tests, as module names: on Python 3.11 reading ``Mode.WALKING`` costs
+# ~1.3k instructions (EnumType defines __getattr__, so every attribute of an enum class is
+# read through slot_tp_getattr_hook), a module global ~0.1k (callgrind, /tmp/h2).
+_NO_GOALS = (Mode.OFF, Mode.FAULT)
+_SITTING = Mode.SITTING
+_WALKING = Mode.WALKING
 
 # Heading hold (issue 11). The trot itself yaws the body back and forth each cycle (the sim:
 # -0.3..+0.6 deg, not centred on the standing heading), so a low-passed bearing steers
@@ -396,6 +402,7 @@ class Controller:
         self._odom: Pose2 | None = None
         self._turned_at_ns = -1
         self._yaw_alpha = 1.0 - math.exp(-dt_s / params.half_cycle_s)
+        self._half_cycle_s = params.half_cycle_s  # a property of GaitParams: a call a read
         self.events: list[tuple[str, str]] = []  # (kind, text) for telemetry, drained by the app
         self.bus: BusView | None = None  # the bus task's state (set by the app)
         self.tracking_error_units = tracking_error_deg / DEG_PER_UNIT
@@ -741,13 +748,13 @@ class Controller:
                 self._note_range(now_ns, senses)
         self._filter_yaw(now_ns)
         torque, self._torque = self._torque, None
-        if self.mode in (Mode.OFF, Mode.FAULT):
+        if self.mode in _NO_GOALS:
             return self._output(None, torque, self.angles, self.feet, _NO_SWING)
         swing = _NO_SWING
         try:
             if self._posture is not None:
                 angles, feet = self._posture_step(now_ns)
-            elif self.mode is Mode.SITTING:
+            elif self.mode is _SITTING:
                 angles, feet = self.angles or self.sit_angles, self.feet
             else:
                 feet, swing = self._gait_step(now_ns)
@@ -821,7 +828,7 @@ class Controller:
                 self.activity = Activity.WALKING
             elif self.mode is Mode.WALKING:
                 self._motion_done()
-        if self.mode is Mode.WALKING:
+        if self.mode is _WALKING:
             self._sense()
         self.gait, feet, swing = trot.step(self.gait, self.dt_s)
         gait = self.gait
@@ -905,18 +912,19 @@ class Controller:
         gait = self.gait
         stop = self.obstacle_stop_m
         range_m = self.senses.range_m
+        half = gait.half
         if (stop is not None and range_m is not None and not gait.stopping
                 and self.stop_reason is None and self._current_forward
-                and gait.half is not None):
+                and half is not None):
             # Travel still to come if the stop is asked now: the rest of this half cycle,
             # then the closing half step.
             # max(0.0, x) without the call (it returns 0.0 unless x > 0.0, NaN too)
-            step_x = gait.half.twist[0]
+            step_x = half.twist[0]
             step_x = step_x if step_x > 0.0 else 0.0
-            body_x = gait.half.body[0]
+            body_x = half.body[0]
             body_x = body_x if body_x > 0.0 else 0.0
             # The reading is range_age_s old: the body has come closer since.
-            ahead = range_m - self.senses.range_age_s * body_x / self.params.half_cycle_s
+            ahead = range_m - self.senses.range_age_s * body_x / self._half_cycle_s
             if gait.at_boundary:
                 # Stopping now ends half a step on; the next chance, a step and a half on.
                 # Stop now if waiting would end inside the stop distance: never past it.
@@ -956,22 +964,29 @@ class Controller:
         if half is None:
             return bias
         senses = self.senses
+        yaw_rad = senses.yaw_rad
+        fresh = yaw_rad is not None and senses.yaw_stamp_ns != self._hold_stamp
+        i = half.index
+        if not fresh and i == self._hold_half:
+            return bias  # no new reading, and this half cycle judged (most ticks)
         x0, y0, w0 = self._hold_origin
         odom = self._odom if gait is self._odom_gait else gait.odometry  # a pure function
         assert odom is not None
-        progress = (odom.x_m - x0) * math.cos(w0) + (odom.y_m - y0) * math.sin(w0)
-        turned = math.remainder(odom.yaw_rad - w0, math.tau)
-        if senses.yaw_rad is not None and senses.yaw_stamp_ns != self._hold_stamp:
+        x_m, y_m, odom_yaw = odom
+        progress = (x_m - x0) * math.cos(w0) + (y_m - y0) * math.sin(w0)
+        turned = math.remainder(odom_yaw - w0, math.tau)
+        if fresh:
+            assert yaw_rad is not None
             self._hold_stamp = senses.yaw_stamp_ns
-            sample = (progress, math.remainder(senses.yaw_rad - hold - turned, math.tau))
-            samples = self._hold_samples.get(half.index)
+            sample = (progress, math.remainder(yaw_rad - hold - turned, math.tau))
+            samples = self._hold_samples.get(i)
             if samples is None:
-                self._hold_samples[half.index] = [sample]
+                self._hold_samples[i] = [sample]
             else:
                 samples.append(sample)
-        if half.index == self._hold_half:
+        if i == self._hold_half:
             return bias
-        self._hold_half = i = half.index
+        self._hold_half = i
         if i < 6 or half.closing:
             return 0.0
         # The samples of the reference halves and of the last two, by half cycle: not a walk
