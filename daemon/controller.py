@@ -367,6 +367,13 @@ class Controller:
         self.neutral_angles = kinematics.inverse(self.neutral_feet, robot)
         self.sit_feet = posture.sit_feet(robot, params)
         self.sit_angles = kinematics.inverse(self.sit_feet, robot)
+        # The last IK's feet and angles (of ``robot``, the controller's for its life), and the
+        # last goals and their angles (by ``_goal_units``): standing, the same ones come again
+        # (tick). Held, so compared by identity they cannot be stale.
+        self._ik_feet: FootTargets | None = None
+        self._ik_angles = self.neutral_angles
+        self._goals_of: JointAngles | None = None
+        self._goals: dict[int, int] = {}
         self.angles: JointAngles | None = None  # last commanded
         self.feet: FootTargets | None = None
         # The latest known present angles per leg; None where a servo has not answered yet.
@@ -426,7 +433,7 @@ class Controller:
     @property
     def settled(self) -> bool:
         """Nothing running or waiting: the next script line may go."""
-        if self.mode is Mode.WALKING or self._posture is not None or self.queue:
+        if self.mode is _WALKING or self._posture is not None or self.queue:
             return False
         return True
 
@@ -758,11 +765,24 @@ class Controller:
                 angles, feet = self.angles or self.sit_angles, self.feet
             else:
                 feet, swing = self._gait_step(now_ns)
-                angles = kinematics.inverse(feet, self.robot)
+                # IK is a pure function: standing, the gait gives the same feet (its neutral
+                # stance, the same object) tick after tick, and they have the same angles.
+                if feet is self._ik_feet:
+                    angles = self._ik_angles
+                else:
+                    angles = kinematics.inverse(feet, self.robot)
+                    self._ik_feet, self._ik_angles = feet, angles
             goal_units = self._goal_units
             if goal_units.servo_map is not self.servo_map:
                 goal_units = self._goal_units = GoalUnits(self.servo_map)
-            goals = goal_units(angles)
+                self._goals_of = None
+            if angles is self._goals_of:
+                # The same angles (standing, sitting, holding) by the same map: the same units
+                # (GoalUnits is pure), a copy (each tick's goals are its own).
+                goals = self._goals.copy()
+            else:
+                goals = goal_units(angles)
+                self._goals_of, self._goals = angles, goals
         except (GaitError, ServoLimitError) as e:
             # Never send a pose that is out of reach or out of a servo's range: hold the last
             # one and fault.

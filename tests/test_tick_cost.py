@@ -21,6 +21,7 @@ from trotd.daemon.controller import Controller, GoalUnits
 from trotd.daemon.safety import Mode
 from trotd.drivers.dynamixel.calibration import AX12_CENTRE_UNITS, UNITS_PER_RAD
 from trotd.drivers.errors import ServoLimitError
+from trotd.gait import kinematics
 
 CFG = load_config()
 MAP = CFG.servo_map()
@@ -241,3 +242,34 @@ def test_tracking_fault_as_before_through_each_case() -> None:
         ([(2, 3, False)], False, 20_000_000),
         ([(4, 90, False)], True, 20_000_000),
         ([(4, 90, False)], False, 600_000_000)]) == 2
+
+
+def test_standing_ticks_reuse_the_ik_and_goals_but_not_across_a_new_servo_map() -> None:
+    """Standing, the tick gives the same goals as the long way (IK of the feet, the map's
+    goals), each tick its own dict (a change to one is not in the next); a servo map set
+    meanwhile is the one the next goals come from."""
+    ctl = Controller(CFG.robot_geometry(), CFG.gait_params(), MAP, dt_s=0.02)
+    ctl.present = ctl.sit_angles
+    now = 0
+    ctl.submit(g.parse("stand"), now)
+    for _ in range(100):
+        now += 20_000_000
+        out = ctl.tick(now)
+    assert ctl.mode is Mode.STANDING and out.activity.value == "standing"
+    seen = []
+    for _ in range(3):
+        now += 20_000_000
+        out = ctl.tick(now)
+        assert out.feet is not None and out.goals is not None
+        assert out.angles == kinematics.inverse(out.feet, ctl.robot)
+        assert out.goals == MAP.goals(out.angles)
+        seen.append(out.goals)
+        out.goals[MAP.ids[0]] = -1  # type: ignore[index]
+    assert len({id(x) for x in seen}) == 3
+    shifted = replace(MAP, joints=tuple(replace(j, centre_deg=j.centre_deg + 1.0)
+                                        for j in MAP.joints))
+    ctl.servo_map = shifted
+    now += 20_000_000
+    out = ctl.tick(now)
+    assert out.angles is not None
+    assert out.goals == shifted.goals(out.angles) != MAP.goals(out.angles)
