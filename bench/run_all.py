@@ -3,7 +3,9 @@
 Run one alone with `.venv/bin/python bench/bench_<name>.py` (each takes --help), or some of
 them with `.venv/bin/python bench/run_all.py bus daemon`. The figures in the README's
 performance table come from this command on a 2-core machine like CI's; bench_bus runs the
-ROBOTIS DynamixelSDK beside trotd's bus on the same emulator and prints the ratio.
+ROBOTIS DynamixelSDK beside trotd's bus on the same emulator and prints the ratio;
+bench_instructions counts the tick's instructions under callgrind (deterministic, where the
+wall times of a shared machine are not; it says so and passes without valgrind).
 """
 
 from __future__ import annotations
@@ -14,9 +16,9 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-ORDER = ["bench_gait.py", "bench_tick.py", "bench_bus.py", "bench_daemon.py",
-         "bench_telemetry.py", "bench_faults.py", "bench_servo.py", "bench_sim.py",
-         "bench_start.py"]
+ORDER = ["bench_gait.py", "bench_tick.py", "bench_instructions.py", "bench_bus.py",
+         "bench_daemon.py", "bench_telemetry.py", "bench_faults.py", "bench_servo.py",
+         "bench_sim.py", "bench_start.py"]
 # Extra runs of a benchmark, after its default one: issue 10's loop period error under a
 # flood of 1000 cmd queries a second, with the rate limit off and on.
 EXTRA = {"bench_daemon.py": [["--seconds", "30", "--telemetry", "on", "--flood", "1000",
