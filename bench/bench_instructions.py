@@ -25,7 +25,8 @@ collections fall where the allocations before put them, not where the part is); 
 specialises its bytecode after a few runs, so every replay function runs over its inputs
 three times first, uncounted.
 
-Parts: the whole ``Controller.tick`` (plain walking, and with the senses), inside it
+Parts: the whole ``Controller.tick`` (plain walking, with the senses, and standing: stood
+up, no motion, the same number of ticks replayed on a twin as well), inside the walking one
 ``trot.step``, ``kinematics.inverse``, ``GoalUnits.__call__`` (joint angles to AX-12A
 goals), ``GaitState.odometry`` (one read, of the state ``trot.step`` returned); and what
 ``Daemon._tick`` calls besides: ``Controller.tracking_fault`` and ``records.tick_snapshot``
@@ -74,15 +75,17 @@ WARM_RUNS = 3
 WALL_M = 8.0
 PLAIN = "Controller.tick, walking"
 SENSED = "Controller.tick, walking, compass + range, heading hold"
+STANDING = "Controller.tick, standing"
 # (row label, part name) in the table's order; the parts run in the order parts() lists.
 ROWS = [
     ("`Controller.tick`, walking", PLAIN),
     ("`Controller.tick`, walking, compass + range, heading hold", SENSED),
-    ("  inside it: `trot.step`", "trot.step"),
+    ("`Controller.tick`, standing (no motion)", STANDING),
+    ("  inside the walking tick: `trot.step`", "trot.step"),
     ("  inside it: `kinematics.inverse` (4 legs)", "kinematics.inverse"),
     ("  inside it: `GoalUnits.__call__` (12 goals)", "GoalUnits.__call__"),
     ("  inside it: `GaitState.odometry` (one read)", "GaitState.odometry"),
-    ("  the controller's own work (the tick less those four)", "controller rest"),
+    ("  the controller's own work (the walking tick less those four)", "controller rest"),
     ("`Controller.tracking_fault` (healthy walk)", "Controller.tracking_fault"),
     ("`records.tick_snapshot` (servos record 1 tick in 50)", "records.tick_snapshot"),
     ("`Daemon._tick`'s pure calls: tracking_fault + tick + snapshot", "pure tick"),
@@ -197,9 +200,10 @@ def _bus(servo_ids: Sequence[int]) -> Any:
     return bus
 
 
-def _controller(sensed: bool, bus: Any) -> tuple[Any, int, int, _Senses]:
-    """A controller walking ``forward 500cm`` after WARM_TICKS, the time of its last tick,
-    the period and its senses. Deterministic: built twice, the same state."""
+def _controller(sensed: bool, bus: Any,
+                walking: bool = True) -> tuple[Any, int, int, _Senses]:
+    """A controller walking ``forward 500cm`` (or standing) after WARM_TICKS, the time of its
+    last tick, the period and its senses. Deterministic: built twice, the same state."""
     from trotd.daemon import controller as c
     from trotd.daemon import grammar as g
     from trotd.daemon.config import load_config
@@ -216,13 +220,33 @@ def _controller(sensed: bool, bus: Any) -> tuple[Any, int, int, _Senses]:
     for _ in range(STAND_TICKS):
         now += cfg.period_ns
         ctl.tick(now, senses(now))
-    assert ctl.submit(g.parse("forward 500cm"), now).ok
+    if walking:
+        assert ctl.submit(g.parse("forward 500cm"), now).ok
     for _ in range(WARM_TICKS):
         now += cfg.period_ns
         ctl.tracking_fault(now)
         ctl.tick(now, senses(now))
-    assert ctl.mode is c.Mode.WALKING, ctl.mode
+    assert ctl.mode is (c.Mode.WALKING if walking else c.Mode.STANDING), ctl.mode
     return ctl, now, cfg.period_ns, senses
+
+
+def record_standing(n: int) -> Walk:
+    """N standing ticks (stood up, no motion) as Daemon._tick runs them: their (now, senses)
+    and outputs, and the twin to replay them on."""
+    from trotd.daemon import controller as c
+    from trotd.daemon.config import load_config
+
+    bus = _bus(load_config().servo_map().ids)
+    ctl, now, period, senses = _controller(False, bus, walking=False)
+    walk = Walk(ctl=ctl, twin=_controller(False, bus, walking=False)[0], bus=bus)
+    for _ in range(n):
+        now += period
+        s = senses(now)
+        walk.lags.append(ctl.tracking_fault(now))
+        walk.ticks.append((now, s))
+        walk.outs.append(ctl.tick(now, s))
+    assert ctl.mode is c.Mode.STANDING and all(o.goals for o in walk.outs), "not standing"
+    return walk
 
 
 def record(n: int, sensed: bool) -> Walk:
@@ -278,9 +302,9 @@ def record(n: int, sensed: bool) -> Walk:
     return walk
 
 
-def parts(plain: Walk, sensed: Walk | None) -> list[Part]:
+def parts(plain: Walk, sensed: Walk | None, standing: Walk | None = None) -> list[Part]:
     """The replay of each part over its recorded inputs (the plain walk's; the sensed walk
-    for its whole tick only), the baseline first."""
+    and the standing ticks for the whole tick only), the baseline first."""
     from trotd.daemon import controller as c
     from trotd.daemon import records
     from trotd.daemon.clock import LoopStats
@@ -344,6 +368,9 @@ def parts(plain: Walk, sensed: Walk | None) -> list[Part]:
     if sensed is not None:
         out.append(Part(SENSED, ticker(sensed.twin), sensed.ticks, c.Controller.tick,
                         sensed.outs))
+    if standing is not None:
+        out.append(Part(STANDING, ticker(standing.twin), standing.ticks, c.Controller.tick,
+                        standing.outs))
     out += [
         Part("trot.step", do_step, [s for s, _, _ in plain.steps], step,
              [r for _, _, r in plain.steps]),
@@ -368,7 +395,7 @@ def measure(n: int, sensed: bool = True) -> dict[str, Any]:
 
     plain = record(n, sensed=False)
     walked = record(n, sensed=True) if sensed else None
-    todo = parts(plain, walked)
+    todo = parts(plain, walked, record_standing(n))
     for p in todo:
         if p.name.startswith("Controller.tick"):
             continue  # the twin's ticks are the recorded ones: run once, counted
@@ -448,7 +475,7 @@ def table(res: dict[str, Any], before: dict[str, Any] | None = None) -> str:
     """The markdown table; with ``before`` (another version's result) a column for it and
     the change."""
     per = res["instructions_per_tick"]
-    head = (f"callgrind, instructions per walking tick ({res['ticks']} ticks; the baseline's "
+    head = (f"callgrind, instructions per tick ({res['ticks']} ticks; the baseline's "
             f"{per['baseline']} subtracted; code: {Path(res['daemon']).parent})")
     if before is None:
         lines = [head, "", "| part | instructions per tick |", "|---|---:|"]

@@ -18,6 +18,7 @@ import pytest
 from trotd.daemon import records
 from trotd.daemon.bus_task import BusState
 from trotd.daemon.controller import Controller, TickOutput
+from trotd.daemon.safety import Mode
 from trotd.gait import kinematics, trot
 from trotd.telemetry.schema import JointsRecord, ServosRecord
 
@@ -42,7 +43,7 @@ bi = _load()
 def todo() -> dict[str, Any]:
     plain = bi.record(N, sensed=False)
     sensed = bi.record(N, sensed=True)
-    return {p.name: p for p in bi.parts(plain, sensed)}
+    return {p.name: p for p in bi.parts(plain, sensed, bi.record_standing(N))}
 
 
 def _calls(fn: Any, *args: Any) -> tuple[Any, list[types.CodeType]]:
@@ -68,7 +69,8 @@ def _calls(fn: Any, *args: Any) -> tuple[Any, list[types.CodeType]]:
 
 
 def test_the_parts_are_those_named_and_the_recording_is_a_walk(todo: dict[str, Any]) -> None:
-    assert list(todo) == ["baseline", bi.PLAIN, bi.SENSED, "trot.step", "kinematics.inverse",
+    assert list(todo) == ["baseline", bi.PLAIN, bi.SENSED, bi.STANDING, "trot.step",
+                          "kinematics.inverse",
                           "GoalUnits.__call__", "GaitState.odometry",
                           "Controller.tracking_fault", "records.tick_snapshot"]
     for p in todo.values():
@@ -82,6 +84,10 @@ def test_the_parts_are_those_named_and_the_recording_is_a_walk(todo: dict[str, A
     assert all(s.yaw_rad is not None and s.range_m is not None
                for _, s in todo[bi.SENSED].inputs)
     assert all(s.range_m is None and s.yaw_rad is None for _, s in todo[bi.PLAIN].inputs)
+    # Standing: goals every tick, the same ones, no motion.
+    stood = todo[bi.STANDING].expected
+    assert all(o.mode is Mode.STANDING and o.motion is None and o.goals == stood[0].goals
+               for o in stood)
 
 
 def test_each_replay_calls_exactly_the_function_it_names(todo: dict[str, Any]) -> None:
