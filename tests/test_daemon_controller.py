@@ -220,3 +220,30 @@ def test_status_reports_mode_and_odometry(ctl: Controller) -> None:
     assert math.isclose(ctl.gait.odometry.yaw_rad, -math.pi / 4, abs_tol=1e-9)
     r = ctl.submit(g.Status(), Clock.t)
     assert r.ok and "STANDING" in r.text and "yaw -45.0 deg" in r.text
+
+
+@pytest.mark.parametrize(("text", "forward"), [
+    ("forward 50cm", True), ("forward 50cm by steps", True), ("walk 0.04 0 0", True),
+    ("walk 0.04 0.01 0.1", True), ("backward 20cm", False), ("left 10cm", False),
+    ("turn left 45", False), ("walk 0 0 0.2", False), ("walk -0.03 0 0", False)])
+def test_the_obstacle_stop_watches_forward_motions_only(text: str, forward: bool) -> None:
+    """An obstacle 12 cm ahead (stop distance 10 cm) as a motion of each kind runs: a forward
+    one stops at once with an "obstacle" event; any other walks on (the rangefinder looks
+    forward). What the tick asks of the motion is worked out when it begins (issue 10)."""
+    from trotd.daemon.controller import SenseInputs
+    Clock.t = 0
+    cfg = load_config()
+    ctl = Controller(cfg.robot_geometry(), cfg.gait_params(), cfg.servo_map(), dt_s=0.02,
+                     obstacle_stop_m=0.10)
+    ctl.present = ctl.sit_angles
+    stand(ctl)
+    assert ctl.submit(g.parse(text), Clock.t).ok  # no reading yet: not refused
+    near = SenseInputs(range_m=0.12, range_age_s=0.0)
+    for _ in range(10):
+        Clock.t += PERIOD_NS
+        ctl.tick(Clock.t, near)
+    stopped = [e for e in ctl.events if e[0] == "obstacle"]
+    assert bool(stopped) == forward, ctl.events
+    assert (ctl.stop_reason == "obstacle") == forward
+    if not forward:
+        assert ctl.mode is Mode.WALKING and ctl.motion_text is not None
