@@ -247,3 +247,33 @@ def test_the_obstacle_stop_watches_forward_motions_only(text: str, forward: bool
     assert (ctl.stop_reason == "obstacle") == forward
     if not forward:
         assert ctl.mode is Mode.WALKING and ctl.motion_text is not None
+
+
+@pytest.mark.parametrize(("text", "turning"), [
+    ("turn left 45", True), ("turn right 30", True), ("walk 0 0 0.2", True),
+    ("walk 0 0 -0.2", True), ("walk 0.04 0 0.1", True), ("forward 10cm", False),
+    ("left 5cm", False), ("walk 0.04 0 0", False)])
+def test_the_compass_is_not_taken_while_the_body_turns(text: str, turning: bool) -> None:
+    """The heading filter takes a bearing only if it was read after the last turning tick:
+    the same run with and without a fresh bearing every tick ends on the same filtered
+    heading while turning (a turn, a walk with a turn rate), not while walking straight."""
+    from trotd.daemon.controller import SenseInputs
+
+    def filtered(compass: bool) -> float | None:
+        Clock.t = 0
+        cfg = load_config()
+        ctl = Controller(cfg.robot_geometry(), cfg.gait_params(), cfg.servo_map(), dt_s=0.02,
+                         heading_gain_per_s=1.0)
+        ctl.present = ctl.sit_angles
+        stand(ctl)
+        assert ctl.submit(g.parse(text), Clock.t).ok
+        Clock.t += PERIOD_NS
+        ctl.tick(Clock.t, SenseInputs())  # a queued motion begins in this tick
+        for _ in range(20):
+            Clock.t += PERIOD_NS
+            bearing = 0.3 if compass else None
+            ctl.tick(Clock.t, SenseInputs(yaw_rad=bearing, yaw_stamp_ns=Clock.t))
+        assert ctl.mode is Mode.WALKING
+        return ctl._yaw_filtered
+
+    assert (filtered(True) == filtered(False)) == turning
