@@ -149,8 +149,11 @@ def measure(seconds: float, telemetry: bool, profile: bool, breakdown: bool = Fa
         goals: list[int] = []  # deadline to the tick's SYNC_WRITE written
         parts: list[tuple[int, ...]] = []
         split: Breakdown | None = None
-        # (the deadline of the walking tick whose goals are on their way, goals_sent before)
-        watch: list[tuple[int, int] | None] = [None]
+        # (the deadline of the walking tick whose goals are on their way, goals_sent before,
+        # the tick's end), and when the bus task's turn for them began (--breakdown)
+        watch: list[tuple[int, int, int] | None] = [None]
+        turn: list[int | None] = [None]
+        after_tick: list[tuple[int, int]] = []  # (tick's end to the turn, turn to the write)
         prof = cProfile.Profile()
         clock_ns, thread_ns, mono_ns = time.perf_counter_ns, time.thread_time_ns, time.monotonic_ns
 
@@ -164,11 +167,25 @@ def measure(seconds: float, telemetry: bool, profile: bool, breakdown: bool = Fa
                 w = watch[0]
                 if w is not None and worker.state.goals_sent > w[1]:
                     goals.append(t - w[0])
-                    watch[0] = None
+                    began = turn[0]
+                    if began is not None:
+                        after_tick.append((began - w[2], t - began))
+                    watch[0] = turn[0] = None
                 if then is not None:
                     then()
 
             worker.after_goals = after_goals
+            if not breakdown:
+                return
+            # --breakdown: when the bus task's turn began (its cycle, as the task calls it).
+            cycle = worker.cycle
+
+            async def timed_cycle() -> None:
+                if watch[0] is not None and turn[0] is None:
+                    turn[0] = mono_ns()
+                await cycle()
+
+            worker.cycle = timed_cycle
 
         def timed(now_ns: int, stats: Any) -> None:
             nonlocal split
@@ -191,7 +208,9 @@ def measure(seconds: float, telemetry: bool, profile: bool, breakdown: bool = Fa
                 cpu.append(c1 - c0)
                 late.append(stats.last_late_ns)
                 assert daemon.worker is not None
-                watch[0] = (now_ns - stats.last_late_ns, daemon.worker.state.goals_sent)
+                watch[0] = (now_ns - stats.last_late_ns, daemon.worker.state.goals_sent,
+                            mono_ns())
+                turn[0] = None
                 if breakdown:
                     each = split.parts()
                     parts.append((*each, t1 - t0 - sum(each), split.probe()))
@@ -221,6 +240,9 @@ def measure(seconds: float, telemetry: bool, profile: bool, breakdown: bool = Fa
         result["proxy_us_p50"] = _q([r[-1] for r in parts], 0.5)
         result["breakdown_us_p50"] = {name: _q([r[i] for r in parts], 0.5)
                                       for i, name in enumerate(SECTIONS)}
+        result["after_tick_us_p50"] = {
+            "the tick's end to the bus task's turn": _q([a for a, _ in after_tick], 0.5),
+            "the bus task's turn to the SYNC_WRITE written": _q([b for _, b in after_tick], 0.5)}
     if profile:
         out = io.StringIO()
         pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(25)
@@ -288,6 +310,8 @@ def main() -> int:
           f"{r['goals_us_p99']:.0f} us |")
     for name, us in r.get("breakdown_us_p50", {}).items():
         print(f"| part: {name} (p50) | {us:.1f} us | |")
+    for name, us in r.get("after_tick_us_p50", {}).items():
+        print(f"| goals' latency, part: {name} (p50) | {us:.1f} us | |")
     if "proxy_us_p50" in r:
         print(f"| the breakdown's own cost: one proxy, {len(PARTS)} a tick (p50) | "
               f"{r['proxy_us_p50']:.1f} us | |")

@@ -114,3 +114,17 @@ async def test_each_proxy_is_called_once_a_walking_tick_and_uninstall_restores(
                 assert attr not in vars(getattr(daemon, where))  # the class's method again
         assert bench.SECTIONS[-1].startswith("the rest")
         assert len(bench.SECTIONS) == len(bench.PARTS) + 1
+
+
+def test_the_bench_sees_every_walking_ticks_goals_go_out_after_its_wake_up() -> None:
+    # A short real run of the bench itself (real time: lower bounds only). The walking
+    # ticks' SYNC_WRITEs are seen through the bus task's hook (all of them but a tick whose
+    # goals a later tick's replaced before the bus task had its turn: a loaded machine), each
+    # written after its tick woke (per tick, so the p50 too), the parts after the tick > 0.
+    r = _bench().measure(1.0, telemetry=True, profile=False, breakdown=True)
+    assert r["ticks"] > 10
+    assert r["ticks"] // 2 < r["goals_ticks"] <= r["ticks"]
+    assert r["goals_us_p50"] >= r["wake_us_p50"] > 0
+    assert r["goals_us_p99"] >= r["goals_us_p50"]
+    assert all(us > 0 for us in r["after_tick_us_p50"].values())
+    assert set(r["breakdown_us_p50"]) == set(_bench().SECTIONS)
