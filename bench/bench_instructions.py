@@ -1,9 +1,11 @@
-"""Instructions per walking tick of the control tick's pure parts, counted by callgrind.
+"""Instructions per tick of the control tick's pure parts, counted by callgrind.
 
 Wall times on a shared machine are noisy; the number of instructions the CPU executes for
-the same inputs is not (repeat runs agree to a few instructions a tick for the gait's parts,
-~0.5 % for the whole tick). Issue 10's tick work was judged by this count; this script is
-that method, kept.
+the same inputs is not (the same command run twice gives the same totals to the
+instruction; the same code imported from another path, a few tens of instructions a tick,
+the layout of its strings). Issue 10's tick work was judged by this count; this script is
+that method, kept. Compare two versions with the same script (``--against``): its own
+replay functions are inside the counted calls.
 
 Method. A Controller is built as ``bench/bench_tick.py`` ``hot()`` builds it (the default
 config, ``stand`` for 100 ticks, then ``forward 500cm``; 60 walking ticks to warm up), and
