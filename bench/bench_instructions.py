@@ -2,10 +2,11 @@
 
 Wall times on a shared machine are noisy; the number of instructions the CPU executes for
 the same inputs is not (the same command run twice gives the same totals to the
-instruction; the same code imported from another path, a few tens of instructions a tick,
-the layout of its strings). Issue 10's tick work was judged by this count; this script is
-that method, kept. Compare two versions with the same script (``--against``): its own
-replay functions are inside the counted calls.
+instruction). The memory layout still shows a little: the same code imported from another
+path, or measured by an edited copy of this script, moves a whole tick by up to ~0.3 %
+(0.4k) and a part by a few tens. Compare two versions in one run of one script
+(``--against``). Issue 10's tick work was judged by this count; this script is that
+method, kept.
 
 Method. A Controller is built as ``bench/bench_tick.py`` ``hot()`` builds it (the default
 config, ``stand`` for 100 ticks, then ``forward 500cm``; 60 walking ticks to warm up), and
