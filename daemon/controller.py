@@ -204,7 +204,7 @@ class GoalUnits:
     the long way (``ServoMap.goals``). Rounding: ``float.__round__``, what ``round`` calls for
     a float, without ``round``'s look-up of ``__round__`` on the type (a bound method built
     and freed per joint). Written out per leg rather than a loop per joint: callgrind, a
-    walking tick's goals 33.5k -> ~19k instructions (/tmp/h2/micro_goal.py)."""
+    walking tick's goals 33.5k -> 20.9k instructions (/tmp/h2/micro_goal.py)."""
 
     __slots__ = ("servo_map", "_legs", "_ids")
 
@@ -644,7 +644,7 @@ class Controller:
         # Every joint within the bound and none counted off (every tick of a healthy walk):
         # nothing to look at or to forget. The largest error is the first field of the
         # largest value (tuples compare field by field); one C loop rather than a Python one
-        # a servo (issue 10: the check ~10.4k -> ~3k instructions a tick, callgrind).
+        # a servo (issue 10: the check 10.4k -> 7.3k instructions a tick, callgrind).
         if not off and (not tracking or max(tracking.values())[0] <= bound):
             return None
         worst: tuple[int, int, int] | None = None  # (error units, id, since)
