@@ -932,10 +932,9 @@ class Controller:
         gait = self.gait
         stop = self.obstacle_stop_m
         range_m = self.senses.range_m
-        half = gait.half
         if (stop is not None and range_m is not None and not gait.stopping
                 and self.stop_reason is None and self._current_forward
-                and half is not None):
+                and (half := gait.half) is not None):
             # Travel still to come if the stop is asked now: the rest of this half cycle,
             # then the closing half step.
             # max(0.0, x) without the call (it returns 0.0 unless x > 0.0, NaN too)
