@@ -62,6 +62,10 @@ __all__ = ["EXIT_FAILURE", "EXIT_OK", "Daemon", "RunSummary", "StartupError", "r
 
 SWITCH_INTERVAL_S = 0.0002
 _STARTED_POLL_S = 0.002  # real time: bring-up runs on threads and ptys, off any clock
+# The modes in which the tick reads the present angles into the controller (torque off, or
+# sitting: what a stand starts from). A module name: on Python 3.11 ``Mode.OFF`` goes
+# through EnumType's __getattr__ hook (~1.3k instructions a read; daemon/controller.py).
+_PRESENT_MODES = (Mode.OFF, Mode.SITTING)
 
 
 @dataclass(frozen=True, slots=True)
@@ -256,7 +260,7 @@ class Daemon:
         assert worker is not None
         state = worker.state
         present = None
-        if ctl.mode is Mode.OFF or ctl.mode is Mode.SITTING:
+        if ctl.mode in _PRESENT_MODES:
             present = ctl.present = self._present_angles(state.present_units)
         lag = ctl.tracking_fault(now_ns)
         if lag is not None:  # a joint that does not follow its goal (issue 9)
