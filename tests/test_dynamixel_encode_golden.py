@@ -255,11 +255,15 @@ def valid_sync_writes(draw: st.DrawFn) -> tuple[int, int, dict[int, int]]:
 
 
 # Anything near the edges: bad ids, values, widths, addresses, too many servos, other types.
-any_ids = st.one_of(st.integers(-3, 300), st.sampled_from((p.BROADCAST_ID, 255, True)))
-any_values = st.one_of(st.integers(-3, 70000), st.sampled_from((None, 1.5, "x", 255, 256)))
+any_ids = st.one_of(
+    st.integers(-3, 300), st.sampled_from((p.BROADCAST_ID, 255, True, False, 1.0, 2.5, "a"))
+)
+any_values = st.one_of(
+    st.integers(-3, 70000), st.sampled_from((None, 1.5, "x", 255, 256, True, 65535, 65536))
+)
 any_sync_writes = st.tuples(
-    st.one_of(st.integers(0, 255), st.sampled_from((-1, 256))),
-    st.integers(0, 3),
+    st.one_of(st.integers(0, 255), st.sampled_from((-1, 256, None, 30.0))),
+    st.one_of(st.integers(0, 3), st.sampled_from((2.0, None))),
     st.dictionaries(any_ids, any_values, max_size=130),
 )
 
@@ -374,3 +378,30 @@ async def test_write_goals_of_nothing_writes_nothing(wired: tuple[DynamixelBus, 
     await bus.write_goals({})
     assert bus.stats.bytes_out == 0 and bus.stats.transactions == 0
     assert not wire.pending()
+
+
+async def test_write_goals_refuses_exactly_past_1023(wired: tuple[DynamixelBus, Wire]) -> None:
+    # The range is checked on the packet's high bytes: every high byte, both sides of 1023.
+    bus, wire = wired
+    values = sorted({*range(0, 65536, 251), *(256 * k + d for k in range(8) for d in (-1, 0, 1)),
+                     1023, 1024, 65535} - {-1})
+    for v in values:
+        goals = {1: 512, 7: v, 12: 3}
+        if v <= 1023:
+            await bus.write_goals(goals)
+            expected = old_encode_sync_write(*p.GOAL_POSITION, goals)
+            assert wire.take(len(expected)) == expected
+        else:
+            with pytest.raises(ServoLimitError) as caught:
+                await bus.write_goals(goals)
+            assert str(caught.value) == f"servo 7: goal {v} is outside 0-1023"
+    assert not wire.pending()
+
+
+def test_an_integer_that_is_not_an_int_is_packed_as_its_value() -> None:
+    # The one input the per-servo encoder refused and this one takes: a value with
+    # __index__ but no to_bytes (numpy's integers); struct packs it as the int it is.
+    np = pytest.importorskip("numpy")
+    goals = {1: np.int64(300), 2: np.uint16(1023)}
+    assert outcome(old_encode_sync_write, 30, 2, goals)[0] == "AttributeError"
+    assert p.encode_sync_write(30, 2, goals) == old_encode_sync_write(30, 2, {1: 300, 2: 1023})

@@ -8,8 +8,10 @@ ROBOTIS e-manual) but nothing about ports, timeouts or retries: that is ``bus.py
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
+from itertools import chain
 
 from trotd.drivers.errors import ChecksumError, FrameError
 
@@ -176,15 +178,84 @@ def encode_write_value(servo_id: int, register: tuple[int, int], value: int) -> 
 
 
 def encode_sync_write(address: int, width: int, values: Mapping[int, int]) -> bytes:
-    """One SYNC_WRITE to the broadcast id: ``address, width, (id, data...)...``."""
-    if not values:
-        raise ValueError("SYNC_WRITE needs at least one servo")
-    params = bytearray((address, width))
-    for servo_id, value in values.items():
-        _check_id(servo_id, broadcast_ok=False)
-        params.append(servo_id)
-        params += value_bytes(value, width)
-    return _packet(BROADCAST_ID, SYNC_WRITE, bytes(params))
+    """One SYNC_WRITE to the broadcast id: ``address, width, (id, data...)...``.
+
+    ROBOTIS e-manual, Protocol 1.0, Sync Write: ``FF FF FE LEN 83``, then the parameters
+    ``address width`` and per servo its id and ``width`` data bytes (little-endian: "Low
+    byte first"), then the checksum ~(FE + LEN + 83 + the parameters) & 0xFF, where LEN =
+    (width + 1) x servos + 4.
+
+    The parameters are one ``struct.pack`` (``<BB`` then ``BH`` or ``BB`` per servo, made
+    once per servo count and width: ``_SyncShape``), which also refuses an address, width,
+    id or value that is not an int of its byte(s); the ids' bytes are then looked at for the
+    two a byte can hold that are not servo ids (254, the broadcast id, and 255). The
+    checksum is the fixed part's, kept, less the parameters' byte sum. Anything refused goes
+    to ``_sync_write_refusal``, which checks the servos in order as the per-servo encoder
+    this replaced did (``_check_id``, ``value_bytes``, ``_packet``), so a bad input gets the
+    same exception and message (tests/test_dynamixel_encode_golden.py holds the bytes and
+    the errors to that encoder's).
+    """
+    try:
+        shape = _sync_shapes.get((len(values), width)) or _sync_shape(len(values), width)
+        params = shape.params.pack(address, width, *chain.from_iterable(values.items()))
+    except Exception:  # refused: say why as the per-servo checks do
+        raise _sync_write_refusal(address, width, values) from None
+    ids = params[2 :: width + 1]
+    if BROADCAST_ID in ids or 0xFF in ids:
+        raise _sync_write_refusal(address, width, values)
+    return shape.head + params + bytes(((shape.head_sum_inv - sum(params)) & 0xFF,))
+
+
+@dataclass(frozen=True, slots=True)
+class _SyncShape:
+    """What a SYNC_WRITE of n servos of a width has the same whatever is written: its first
+    five bytes ``FF FF FE LEN 83``, ~(FE + LEN + 83), and the struct of its parameters."""
+
+    head: bytes
+    head_sum_inv: int
+    params: struct.Struct
+
+
+_sync_shapes: dict[tuple[int, int], _SyncShape] = {}
+_VALUE_CODES = {1: "B", 2: "H"}  # struct's unsigned 8 and 16 bits: 0-255, 0-65535
+
+
+def _sync_shape(n: int, width: int) -> _SyncShape:
+    """Make (and keep) the shape of a SYNC_WRITE of n servos; KeyError or ValueError for a
+    width or a count it cannot have (no servos, longer than MAX_LENGTH)."""
+    code = _VALUE_CODES[width]
+    length = n * (width + 1) + 4
+    if not n or length > MAX_LENGTH:
+        raise ValueError(f"no SYNC_WRITE of {n} servos of {width} byte(s)")
+    body = (BROADCAST_ID, length, SYNC_WRITE)
+    shape = _SyncShape(
+        head=HEADER + bytes(body),
+        head_sum_inv=~sum(body),
+        params=struct.Struct("<BB" + ("B" + code) * n),
+    )
+    _sync_shapes[n, width] = shape  # at most 123 + 82 shapes: all kept
+    return shape
+
+
+def _sync_write_refusal(address: int, width: int, values: Mapping[int, int]) -> Exception:
+    """The exception for a SYNC_WRITE that cannot be sent, as the per-servo encoder raised
+    it: no servos; then the address and width bytes; then servo by servo its id
+    (``_check_id``), the id as a byte, its value (``value_bytes``); then the length
+    (``_packet``)."""
+    try:
+        if not values:
+            raise ValueError("SYNC_WRITE needs at least one servo")
+        params = bytearray((address, width))
+        for servo_id, value in values.items():
+            _check_id(servo_id, broadcast_ok=False)
+            params.append(servo_id)
+            params += value_bytes(value, width)
+        if len(params) + 2 > MAX_LENGTH:
+            raise ValueError(f"packet of {len(params)} parameters is too long")
+    except Exception as e:  # whatever the checks raise is the answer
+        return e
+    # The checks refuse whatever struct refuses; an input they pass here is a bug.
+    return ValueError(f"SYNC_WRITE of {dict(values)!r} at {address} cannot be encoded")
 
 
 def encode_status(servo_id: int, error: int, params: bytes = b"") -> bytes:
