@@ -495,14 +495,26 @@ class DynamixelBus:
     # ----------------------------------------------------------------------- the servo bus
 
     async def write_goals(self, goals: Mapping[int, int]) -> None:
-        """One SYNC_WRITE of GOAL_POSITION; goals outside 0-1023 are refused, never sent."""
+        """One SYNC_WRITE of GOAL_POSITION; goals outside 0-1023 are refused, never sent.
+
+        The range is checked on the packet about to be sent: the codec packs each goal in two
+        bytes, low byte first (ROBOTIS e-manual, Protocol 1.0, Sync Write; it refuses what
+        is not 0-65535), and 0-1023 is 0-3 in the high byte, so one ``translate`` of the
+        high bytes finds a goal past 1023. Only a refusal (a goal out of range, or anything
+        the codec refuses) walks the goals servo by servo (``_refuse_goals``), so the error
+        is the one it was: the first servo's in order, the range first, then the codec's.
+        """
         if not goals:
             return
-        for servo_id, units in goals.items():
-            if not 0 <= units <= MAX_GOAL_UNITS:
-                raise ServoLimitError(f"servo {servo_id}: goal {units} is outside 0-1023")
-        address, width = GOAL_POSITION
-        await self._sync_write(encode_sync_write(address, width, goals), "SYNC_WRITE goals")
+        try:
+            packet = encode_sync_write(_GOAL_ADDRESS, _GOAL_WIDTH, goals)
+        except Exception:  # refused: say why as the servo-by-servo checks do
+            packet = None
+        if packet is None or packet[_GOAL_HIGH_BYTES].translate(None, _GOAL_HIGH_OK):
+            _refuse_goals(goals)  # raises ServoLimitError for the first goal out of range
+            packet = encode_sync_write(_GOAL_ADDRESS, _GOAL_WIDTH, goals)  # or the codec's
+        if not self._write_unanswered(packet):
+            await self._transact(packet, BROADCAST_ID, 0, _Reply.NONE, "SYNC_WRITE goals")
 
     async def set_torque(self, ids: Sequence[int], on: bool) -> None:
         """One SYNC_WRITE of TORQUE_ENABLE (no replies, so a missing servo changes nothing)."""
@@ -630,21 +642,29 @@ class DynamixelBus:
     # --------------------------------------------------------------------------- internals
 
     async def _sync_write(self, packet: bytes, what: str) -> None:
-        if self._lock.locked() or self.echo or self.closed:
+        if not self._write_unanswered(packet):
             await self._transact(packet, BROADCAST_ID, 0, _Reply.NONE, what)
-            return
+
+    def _write_unanswered(self, packet: bytes) -> bool:
+        """Write an instruction nothing answers (a SYNC_WRITE) now if the bus is free: True
+        if it was, False if it must wait its turn as a transaction (another in progress, an
+        echo to take back, the port closed: ``_transact`` raises)."""
+        if self._lock.locked() or self.echo or self._closing or not self.channel.is_open:
+            return False
         # The bus is free and nothing comes back: the write is the whole transaction, and
         # no other task runs before it is done (there is no await), so it needs no lock. It
         # goes out at once: the next READ is built while these bytes are on the wire.
         c = self._c
-        started = self._loop.time()
+        loop = self._loop
+        started = loop.time()
         c.transactions += 1
         c.attempts += 1
         c.bytes_out += len(packet)
-        self._write_now(packet)
-        spent = self._loop.time() - started
+        self._write_now(packet, started)
+        spent = loop.time() - started
         c.bus_s += spent
         c.tick_bus_s += spent
+        return True
 
     async def _read_status(self, servo_id: int, address: int, length: int, what: str) -> Status:
         _check_unicast(servo_id)
@@ -765,10 +785,12 @@ class DynamixelBus:
             return None if isinstance(outcome, _NoReply) else outcome
         return collect.at_deadline()
 
-    def _write_now(self, packet: bytes) -> None:
+    def _write_now(self, packet: bytes, now: float | None = None) -> None:
         """Put an instruction that gets no reply on the wire (or hold it, see
-        ``hold_unanswered``) and note when the wire is free."""
-        now = self._loop.time()
+        ``hold_unanswered``) and note when the wire is free; ``now``: the loop's time, if the
+        caller has just read it."""
+        if now is None:
+            now = self._loop.time()
         start = now if now > self._tx_busy_until else self._tx_busy_until
         self._tx_busy_until = start + len(packet) * BITS_PER_BYTE / self.baudrate
         if self.hold_unanswered and not self.echo:
@@ -926,6 +948,20 @@ class _Collector:
         if bus._parser.checksum_errors > self._checksum_errors:
             return _Fail.CORRUPT
         return _Fail.TIMEOUT
+
+
+_GOAL_ADDRESS, _GOAL_WIDTH = GOAL_POSITION
+# The goals' high bytes in their SYNC_WRITE: FF FF FE LEN 83 (5), address, width, then per
+# servo id, low, high: the first high byte at 9, one every 3, the checksum last.
+_GOAL_HIGH_BYTES = slice(9, -1, _GOAL_WIDTH + 1)
+_GOAL_HIGH_OK = bytes(range((MAX_GOAL_UNITS >> 8) + 1))  # 0-3: a goal of 0-1023
+
+
+def _refuse_goals(goals: Mapping[int, int]) -> None:
+    """Servo by servo, in order: ServoLimitError for the first goal outside 0-1023."""
+    for servo_id, units in goals.items():
+        if not 0 <= units <= MAX_GOAL_UNITS:
+            raise ServoLimitError(f"servo {servo_id}: goal {units} is outside 0-1023")
 
 
 def _check_unicast(servo_id: int) -> None:
