@@ -100,8 +100,10 @@ async def _each_tick_published(d: Driven, ticks: int) -> None:
         # Once the tick and its bus turn ran, no hand-over waits for a wake-up (the writer
         # might otherwise drain it by luck, with the next tick's wake-up before the append).
         assert not tel._held
-        await poll(lambda: tel.stats()["pending"] == 0, "the tick's records published")
-        assert tel.stats()["published"] >= before + 3  # joints, gait, loop at least
+        # The writer takes the records off the buffer before it counts them published:
+        # wait for both (joints, gait, loop at least). Nobody woke it: this never holds.
+        await poll(lambda: tel.stats()["pending"] == 0
+                   and tel.stats()["published"] >= before + 3, "the tick's records published")
 
 
 async def test_every_tick_is_published_before_the_next_also_with_the_bus_lost(
