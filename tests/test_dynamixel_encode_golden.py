@@ -405,3 +405,27 @@ def test_an_integer_that_is_not_an_int_is_packed_as_its_value() -> None:
     goals = {1: np.int64(300), 2: np.uint16(1023)}
     assert outcome(old_encode_sync_write, 30, 2, goals)[0] == "AttributeError"
     assert p.encode_sync_write(30, 2, goals) == old_encode_sync_write(30, 2, {1: 300, 2: 1023})
+
+
+class _Lying(int):
+    """An int whose comparisons always say yes (0 <= it <= 1023 whatever it is)."""
+
+    def __ge__(self, other: object) -> bool:
+        return True
+
+    def __le__(self, other: object) -> bool:
+        return True
+
+
+async def test_a_goal_past_1023_is_refused_whatever_its_comparisons_say(
+    wired: tuple[DynamixelBus, Wire],
+) -> None:
+    # The per-servo check asked the value (0 <= units <= 1023) and sent 2000 here; the range
+    # is now checked on the bytes that would go out.
+    bus, wire = wired
+    goals = {1: 500, 2: _Lying(2000)}
+    old_goal_check(goals)  # the old check passed it
+    with pytest.raises(ServoLimitError, match="outside 0-1023"):
+        await bus.write_goals(goals)
+    assert bus.stats.bytes_out == 0
+    assert not wire.pending()

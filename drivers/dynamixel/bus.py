@@ -513,6 +513,8 @@ class DynamixelBus:
         if packet is None or packet[_GOAL_HIGH_BYTES].translate(None, _GOAL_HIGH_OK):
             _refuse_goals(goals)  # raises ServoLimitError for the first goal out of range
             packet = encode_sync_write(_GOAL_ADDRESS, _GOAL_WIDTH, goals)  # or the codec's
+            if packet[_GOAL_HIGH_BYTES].translate(None, _GOAL_HIGH_OK):  # never past 1023
+                raise ServoLimitError(f"goals {dict(goals)} are outside 0-1023")
         if not self._write_unanswered(packet):
             await self._transact(packet, BROADCAST_ID, 0, _Reply.NONE, "SYNC_WRITE goals")
 
