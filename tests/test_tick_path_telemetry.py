@@ -102,8 +102,8 @@ async def _each_tick_published(d: Driven, ticks: int) -> None:
         assert not tel._held
         # The writer takes the records off the buffer before it counts them published:
         # wait for both (joints, gait, loop at least). Nobody woke it: this never holds.
-        await poll(lambda: tel.stats()["pending"] == 0
-                   and tel.stats()["published"] >= before + 3, "the tick's records published")
+        await poll(lambda at_least=before + 3: tel.stats()["pending"] == 0
+                   and tel.stats()["published"] >= at_least, "the tick's records published")
 
 
 async def test_every_tick_is_published_before_the_next_also_with_the_bus_lost(
