@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import hashlib
 import math
-from collections.abc import Iterator
 from math import acos, atan2, degrees, hypot, sqrt
 
 import pytest
+from _golden import CALIBRATED_STRIDE, words
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -36,26 +36,11 @@ ROBOT = RobotGeometry.default()
 # A second build: a coxa link and narrower limits, so other branches of IK are met.
 ODD = RobotGeometry.square(side_m=0.1, femur_length_m=0.045, tibia_length_m=0.06,
                            coxa_length_m=0.01)
-GAINS = StrideGains(forward_gain=0.93, forward_offset_m=0.002, backward_gain=0.95,
-                    backward_offset_m=-0.001, turn_left_gain=0.97, turn_left_offset_rad=0.01,
-                    turn_right_gain=1.02, turn_right_offset_rad=-0.005,
-                    forward_yaw_rad_per_m=0.05, backward_yaw_rad_per_m=-0.03)
-
-
-def _words(x: object) -> Iterator[str]:
-    if isinstance(x, float):
-        yield x.hex()
-    elif isinstance(x, tuple | list):
-        yield "("
-        for v in x:
-            yield from _words(v)
-        yield ")"
-    else:
-        yield repr(x)
+GAINS = CALIBRATED_STRIDE
 
 
 def _record(h: hashlib._Hash, *values: object) -> None:  # type: ignore[name-defined]
-    h.update(" ".join(w for v in values for w in _words(v)).encode())
+    h.update(" ".join(w for v in values for w in words(v)).encode())
     h.update(b"\n")
 
 

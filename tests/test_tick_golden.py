@@ -14,7 +14,8 @@ from __future__ import annotations
 import hashlib
 import math
 import random
-from collections.abc import Iterator
+
+from _golden import CALIBRATED_STRIDE, words
 
 from trotd.daemon import grammar as g
 from trotd.daemon.config import load_config
@@ -24,28 +25,7 @@ from trotd.gait.motions import StrideGains
 
 PERIOD_NS = 20_000_000
 WALL_M = 1.2
-# A calibrated robot's stride (as `trotd calibrate stride` writes it): every model path.
-STRIDE = StrideGains(forward_gain=0.93, forward_offset_m=0.002, backward_gain=0.95,
-                     backward_offset_m=-0.001, turn_left_gain=0.97, turn_left_offset_rad=0.01,
-                     turn_right_gain=1.02, turn_right_offset_rad=-0.005,
-                     forward_yaw_rad_per_m=0.05, backward_yaw_rad_per_m=-0.03)
-
-
-def _words(x: object) -> Iterator[str]:
-    """Every value of an output as exact text: floats by float.hex, containers in order."""
-    if isinstance(x, float):
-        yield x.hex()
-    elif isinstance(x, dict):
-        for k in sorted(x):
-            yield str(k)
-            yield from _words(x[k])
-    elif isinstance(x, tuple | list):
-        yield "("
-        for v in x:
-            yield from _words(v)
-        yield ")"
-    else:
-        yield repr(x)
+STRIDE = CALIBRATED_STRIDE  # every stride model path
 
 
 def _digest(outs: list[TickOutput]) -> str:
@@ -53,7 +33,7 @@ def _digest(outs: list[TickOutput]) -> str:
     for out in outs:
         for field in out._fields:
             h.update(field.encode())
-            h.update(" ".join(_words(getattr(out, field))).encode())
+            h.update(" ".join(words(getattr(out, field))).encode())
     return h.hexdigest()
 
 
