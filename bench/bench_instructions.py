@@ -233,6 +233,18 @@ def _controller(sensed: bool, bus: Any,
     return ctl, now, cfg.period_ns, senses
 
 
+def _ticks(walk: Walk, n: int, now: int, period: int, senses: Any) -> None:
+    """N ticks of ``walk.ctl`` as Daemon._tick runs them (the tracking check, then the tick),
+    each one's (now, senses), tracking answer and output kept."""
+    ctl = walk.ctl
+    for _ in range(n):
+        now += period
+        s = senses(now)
+        walk.lags.append(ctl.tracking_fault(now))
+        walk.ticks.append((now, s))
+        walk.outs.append(ctl.tick(now, s))
+
+
 def record_standing(n: int) -> Walk:
     """N standing ticks (stood up, no motion) as Daemon._tick runs them: their (now, senses)
     and outputs, and the twin to replay them on."""
@@ -242,12 +254,7 @@ def record_standing(n: int) -> Walk:
     bus = _bus(load_config().servo_map().ids)
     ctl, now, period, senses = _controller(False, bus, walking=False)
     walk = Walk(ctl=ctl, twin=_controller(False, bus, walking=False)[0], bus=bus)
-    for _ in range(n):
-        now += period
-        s = senses(now)
-        walk.lags.append(ctl.tracking_fault(now))
-        walk.ticks.append((now, s))
-        walk.outs.append(ctl.tick(now, s))
+    _ticks(walk, n, now, period, senses)
     assert ctl.mode is c.Mode.STANDING and all(o.goals for o in walk.outs), "not standing"
     return walk
 
@@ -290,12 +297,7 @@ def record(n: int, sensed: bool) -> Walk:
     trot.step, kinematics.inverse = rec_step, rec_inverse  # the controller calls them so
     ctl._goal_units = RecGoals()
     try:
-        for _ in range(n):
-            now += period
-            s = senses(now)
-            walk.lags.append(ctl.tracking_fault(now))
-            walk.ticks.append((now, s))
-            walk.outs.append(ctl.tick(now, s))
+        _ticks(walk, n, now, period, senses)
     finally:
         trot.step, kinematics.inverse = step, inverse
         ctl._goal_units = goal_units
