@@ -10,6 +10,7 @@ real time are hang bounds only."""
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 from collections.abc import Sequence
@@ -90,6 +91,12 @@ def _telemetry_on(tmp_path: Path, *extra: str) -> list[str]:
             f"telemetry.mcap.dir='{tmp_path}'", *extra]
 
 
+def _drained(tel: Telemetry, published: int) -> bool:
+    """Nothing left in the buffer and at least ``published`` records published."""
+    stats = tel.stats()
+    return bool(stats["pending"] == 0 and stats["published"] >= published)
+
+
 async def _each_tick_published(d: Driven, ticks: int) -> None:
     """``ticks`` ticks, each one's records published before the next tick (pending drains)."""
     tel = d.daemon.telemetry
@@ -102,8 +109,7 @@ async def _each_tick_published(d: Driven, ticks: int) -> None:
         assert not tel._held
         # The writer takes the records off the buffer before it counts them published:
         # wait for both (joints, gait, loop at least). Nobody woke it: this never holds.
-        await poll(lambda at_least=before + 3: tel.stats()["pending"] == 0
-                   and tel.stats()["published"] >= at_least, "the tick's records published")
+        await poll(functools.partial(_drained, tel, before + 3), "the tick's records published")
 
 
 async def test_every_tick_is_published_before_the_next_also_with_the_bus_lost(
