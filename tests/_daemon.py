@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import io
 import threading
 from collections.abc import AsyncIterator, Callable
@@ -52,6 +53,7 @@ QUICK_POSTURES = "gait.posture_s=0.5"
 POLL_S = 0.01
 MAX_POLLS = 3000  # 30 s of polls: a hang bound only
 MAX_TICKS = 5000  # bounds a hang only: every wait on a FakeClock is counted in ticks
+TRACKING_OFF_DEG = 300.0  # control.tracking_error_deg's whole range: no tracking fault
 
 
 def quiet_config(tmp: Path | None = None, *extra: str, mcap: bool = False) -> Config:
@@ -176,7 +178,16 @@ class Driven:
 @contextlib.asynccontextmanager
 async def driven(cfg: Config, **servo_options: Any) -> AsyncIterator[Driven]:
     """The daemon on a FakeClock at 1 s; leaving shuts it down on daemon time too (``run``
-    has its exit code then)."""
+    has its exit code then).
+
+    The loopback servos move on real time while daemon time moves as fast as the test ticks
+    (a walking tick and its bus turn take ~1 ms of real time for 20 ms of daemon time), so a
+    servo "lags" its goals by the test's speed, not by its own: the tracking check (issue 9,
+    ``control.tracking_error_deg``) cannot be judged here and is widened to the whole range
+    (as test_real_faults' driven tests already set it). Tracking faults are tested on real
+    time (tests/test_real_faults.py)."""
+    cfg = dataclasses.replace(cfg, control=dataclasses.replace(
+        cfg.control, tracking_error_deg=TRACKING_OFF_DEG))
     clock = FakeClock(start_ns=1_000_000_000)
     daemon = Daemon(cfg, clock=clock, out=io.StringIO(), servo_options=servo_options)
     run = asyncio.create_task(daemon.run(None, None))

@@ -157,8 +157,7 @@ async def test_reset_after_an_overload_mid_stride_re_arms_servo_5_and_stand_move
 async def test_an_overload_is_a_fault_within_one_round_of_position_reads(tmp_path: Path) -> None:
     # Full state reads once a minute: before the fix only they looked at the error byte, so
     # the overload waited for servo 5's turn (up to a minute); now its next position READ says.
-    cfg = quiet_config(tmp_path, QUICK_POSTURES, "servos.state_period_s=60",
-                       "control.tracking_error_deg=300")
+    cfg = quiet_config(tmp_path, QUICK_POSTURES, "servos.state_period_s=60")
     watch = GoalWatch()
     async with driven(cfg, on_instruction=watch) as d:
         ctl = d.daemon.controller
@@ -201,7 +200,7 @@ def _read_log(tmp: Path) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
 
 async def test_joints_are_published_in_off_and_after_estop_with_null_goals(
         tmp_path: Path) -> None:
-    cfg = quiet_config(tmp_path, QUICK_POSTURES, "control.tracking_error_deg=300", mcap=True)
+    cfg = quiet_config(tmp_path, QUICK_POSTURES, mcap=True)
     moved: dict[str, int] = {}
     async with driven(cfg) as d:
         emu = _emu(d.daemon)
@@ -311,7 +310,7 @@ async def test_a_servo_still_hot_is_not_re_armed_and_faults_again_until_it_cools
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # e-manual, Torque Limit: "Once error conditions are resolved and Torque Limit is changed
     # to the value other than 0, the motor can be operated again": not before.
-    cfg = quiet_config(tmp_path, "control.tracking_error_deg=300")
+    cfg = quiet_config(tmp_path)
     async with driven(cfg) as d:
         ctl = d.daemon.controller
         emu = _emu(d.daemon)
@@ -391,7 +390,7 @@ def test_reset_is_refused_while_the_bus_is_lost_and_names_the_limp_servos() -> N
 
 
 async def test_a_servo_found_at_torque_limit_0_is_re_armed_by_reset(tmp_path: Path) -> None:
-    cfg = quiet_config(tmp_path, QUICK_POSTURES, "control.tracking_error_deg=300")
+    cfg = quiet_config(tmp_path, QUICK_POSTURES)
     async with driven(cfg, torque_limits={FAULT_SERVO: 0}) as d:
         ctl = d.daemon.controller
         emu = _emu(d.daemon)
