@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import pytest
 
@@ -46,6 +47,17 @@ def stand(ctl: Controller) -> None:
     assert ctl.submit(g.Stand(), Clock.t).ok
     run_until_settled(ctl, Clock)
     assert ctl.mode is Mode.STANDING
+
+
+def standing(**options: Any) -> Controller:
+    """A controller on the default config with ``options``, stood up (Clock.t from 0)."""
+    Clock.t = 0
+    cfg = load_config()
+    c = Controller(cfg.robot_geometry(), cfg.gait_params(), cfg.servo_map(), dt_s=0.02,
+                   **options)
+    c.present = c.sit_angles
+    stand(c)
+    return c
 
 
 def snapshot(ctl: Controller) -> tuple:
@@ -231,12 +243,7 @@ def test_the_obstacle_stop_watches_forward_motions_only(text: str, forward: bool
     one stops at once with an "obstacle" event; any other walks on (the rangefinder looks
     forward). What the tick asks of the motion is worked out when it begins (issue 10)."""
     from trotd.daemon.controller import SenseInputs
-    Clock.t = 0
-    cfg = load_config()
-    ctl = Controller(cfg.robot_geometry(), cfg.gait_params(), cfg.servo_map(), dt_s=0.02,
-                     obstacle_stop_m=0.10)
-    ctl.present = ctl.sit_angles
-    stand(ctl)
+    ctl = standing(obstacle_stop_m=0.10)
     assert ctl.submit(g.parse(text), Clock.t).ok  # no reading yet: not refused
     near = SenseInputs(range_m=0.12, range_age_s=0.0)
     for _ in range(10):
@@ -260,12 +267,7 @@ def test_the_compass_is_not_taken_while_the_body_turns(text: str, turning: bool)
     from trotd.daemon.controller import SenseInputs
 
     def filtered(compass: bool) -> float | None:
-        Clock.t = 0
-        cfg = load_config()
-        ctl = Controller(cfg.robot_geometry(), cfg.gait_params(), cfg.servo_map(), dt_s=0.02,
-                         heading_gain_per_s=1.0)
-        ctl.present = ctl.sit_angles
-        stand(ctl)
+        ctl = standing(heading_gain_per_s=1.0)
         assert ctl.submit(g.parse(text), Clock.t).ok
         Clock.t += PERIOD_NS
         ctl.tick(Clock.t, SenseInputs())  # a queued motion begins in this tick
